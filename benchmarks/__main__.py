@@ -18,7 +18,15 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from benchmarks import bench_codec, bench_cueing, bench_latency, bench_loop, bench_recorder, bench_vehicle
+from benchmarks import (
+    bench_codec,
+    bench_cueing,
+    bench_latency,
+    bench_loop,
+    bench_recorder,
+    bench_traffic,
+    bench_vehicle,
+)
 from benchmarks.common import Row, Runner, fmt_value, machine_line
 
 BENCHMARKS: dict[str, Runner] = {
@@ -28,6 +36,7 @@ BENCHMARKS: dict[str, Runner] = {
     "loop": bench_loop.run,
     "cueing": bench_cueing.run,
     "vehicle": bench_vehicle.run,
+    "traffic": bench_traffic.run,
 }
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from services.common import messages
 from services.common.cli import Parser, UsageError, parse, run_cli
+from services.common.keys import WORLD_TRAFFIC
 from services.common.record import read_messages
 
 # Message type → (field, label with unit, scale) of the curves worth plotting (units at the edge: km/h, deg).
@@ -159,12 +160,33 @@ def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] |
             png = out_dir / f"channel_{i:02d}.png"
             if _plot_series(c, png):
                 parts.append(f"<h3>{html.escape(c.topic)}</h3><img src='{png.name}' alt='{html.escape(c.topic)}'>")
+        if any(c.topic == WORLD_TRAFFIC for c in chans):
+            parts.extend(_headway_section(recording, out_dir, str((up_doc or {}).get("cabin") or "cab0")))
         if not chans:
             parts.append("<p>No messages were recorded.</p>")
     parts.append("</body></html>")
     path = out_dir / "report.html"
     path.write_text("\n".join(parts))
     return path
+
+
+def _headway_section(recording: Path, out_dir: Path, cabin: str) -> list[str]:
+    """Gap / headway figure and the headway metrics of ``cabin``'s ego (services.traffic.metrics)."""
+    from services.traffic.cli import recorded_series
+    from services.traffic.plots import plot_headway
+
+    series, _, _ = recorded_series(recording, cabin)
+    if series.t.size < 2:
+        return [f"<p>No traffic samples of the ego of {html.escape(cabin)}.</p>"]
+    m = series.metrics()
+    png = plot_headway(series, m, out_dir / "headway.png", title=cabin)
+    rows = [("mean time headway [s]", _fmt(m.mean_headway_time_s)), ("SD time headway [s]", _fmt(m.sd_headway_time_s)),
+            ("mean distance headway [m]", _fmt(m.mean_distance_headway_m, 1)),
+            ("VARdec [m²/s⁴]", _fmt(m.var_deceleration, 3)), ("min TTC [s]", _fmt(m.min_ttc_s)),
+            ("collisions", str(m.collisions)), ("car-following [s]", _fmt(m.following_s, 1))]
+    return [f"<h2>Headway ({html.escape(cabin)})</h2><table>"
+            + "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in rows)
+            + f"</table><img src='{png.name}' alt='gap and headway'>"]
 
 
 def report_parser(prog: str = "minisim report") -> Parser:

@@ -1,7 +1,8 @@
-"""``minisim traffic simulate | road``: the SUMO world offline."""
+"""``minisim traffic simulate | road | metrics``: the SUMO world offline, and headways of a recording."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Sequence
@@ -12,7 +13,9 @@ import msgspec
 import numpy as np
 
 from services.common.cli import Parser, UsageError, dispatch, parse, read_csv, run_cli
-from services.common.messages import RoadGeometry
+from services.common.keys import WORLD_TRAFFIC
+from services.common.messages import RoadGeometry, WorldTraffic, decoder
+from services.traffic.metrics import EgoSample, EgoSeries, ego_series
 from services.traffic.scenario import check_network, load_scenario, network_path
 
 OUT_COLUMNS = ("t", "ego_x", "ego_y", "ego_speed", "ego_accel", "gap", "time_headway", "ttc", "lead_speed",
@@ -47,10 +50,11 @@ def simulate_main(argv: Sequence[str] | None, prog: str) -> int:
     p.add_argument("--cache", default=None, metavar="DIR")
     p.add_argument("--output", required=True, metavar="OUT.csv")
     p.add_argument("--summary", required=True, metavar="SUMMARY.json")
+    p.add_argument("--plot", default=None, metavar="PNG", help="also draw gap, headway, speeds and TTC over time")
     args = parse(p, argv)
 
     def body() -> int:
-        for f in (args.output, args.summary):
+        for f in (args.output, args.summary, *([args.plot] if args.plot else [])):
             if not Path(f).parent.is_dir():
                 raise UsageError(f"cannot write {f}: its folder does not exist")
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -66,6 +70,12 @@ def simulate_main(argv: Sequence[str] | None, prog: str) -> int:
         np.savetxt(args.output, np.asarray(rows, dtype=float), delimiter=",", header=",".join(OUT_COLUMNS),
                    comments="", fmt="%.6g")
         Path(args.summary).write_text(json.dumps(summary, indent=2))
+        if args.plot:
+            from services.traffic.plots import plot_headway
+            from services.traffic.world import snapshot_sample
+
+            series = ego_series(x for x in (snapshot_sample(s) for s in snaps) if x is not None)
+            plot_headway(series, series.metrics(), args.plot, title=f"{args.scenario} (seed {args.seed})")
         print(f"{args.scenario}: {summary['vehicles']} vehicles, {summary['duration_s']:.0f} s, mean HT "
               f"{summary['mean_headway_time_s']} s, collisions {summary['collisions']} → {args.output}")
         return 0
@@ -117,7 +127,81 @@ def road_main(argv: Sequence[str] | None, prog: str) -> int:
     return run_cli(prog, body)
 
 
-SUBCOMMANDS = {"simulate": simulate_main, "road": road_main}
+def message_sample(msg: WorldTraffic, cabin: str) -> EgoSample | None:
+    """``cabin``'s ego in a recorded ``world/traffic`` message (None when its ego is absent)."""
+    ego = next((e for e in msg.egos if e.cabin == cabin), None)
+    if ego is None:
+        return None
+    by_id = {v.id: v for v in msg.vehicles if v.id in (ego.vehicle_id, ego.leader_id)}
+    me, lead = by_id.get(ego.vehicle_id), by_id.get(ego.leader_id) if ego.leader_id else None
+    if me is None:
+        return None
+    if ego.gap is None or lead is None:
+        return EgoSample(msg.t, me.speed, me.acceleration, math.nan, math.nan)
+    return EgoSample(msg.t, me.speed, me.acceleration, ego.gap, lead.speed)
+
+
+def recorded_series(path: Path, cabin: str) -> tuple[EgoSeries, int, int]:
+    """``cabin``'s ego series from the ``world/traffic`` channel of a recording, the number of distinct vehicle
+    ids seen and the number of undecodable messages (skipped)."""
+    from services.common.record import read_messages
+
+    dec = decoder(WorldTraffic)
+    samples: list[EgoSample] = []
+    ids: set[str] = set()
+    bad = 0
+    for r in read_messages(path):
+        if r.topic != WORLD_TRAFFIC:
+            continue
+        try:
+            msg = dec.decode(r.data)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError):
+            bad += 1
+            continue
+        ids.update(v.id for v in msg.vehicles)
+        sample = message_sample(msg, cabin)
+        if sample is not None:
+            samples.append(sample)
+    return ego_series(samples), len(ids), bad
+
+
+def metrics_main(argv: Sequence[str] | None, prog: str) -> int:
+    p = Parser(prog=prog, description="Headway metrics (HT, distance headway, VARdec, TTC, collisions) of one "
+                                      "cabin's ego from a recording's world/traffic channel.")
+    p.add_argument("recording", metavar="RECORDING.mcap")
+    p.add_argument("--cabin", default="cab0")
+    p.add_argument("--summary", default=None, metavar="SUMMARY.json", help="write the figures as JSON")
+    p.add_argument("--plot", default=None, metavar="PNG", help="draw gap, headway, speeds and TTC over time")
+    args = parse(p, argv)
+
+    def body() -> int:
+        rec = Path(args.recording)
+        if not rec.is_file():
+            raise UsageError(f"{rec}: no such file")
+        for f in [x for x in (args.summary, args.plot) if x]:
+            if not Path(f).parent.is_dir():
+                raise UsageError(f"cannot write {f}: its folder does not exist")
+        series, vehicles, bad = recorded_series(rec, args.cabin)
+        if series.t.size < 2:
+            raise UsageError(f"{rec}: fewer than two {WORLD_TRAFFIC} samples with the ego of {args.cabin}")
+        m = series.metrics()
+        doc = {"cabin": args.cabin, "samples": int(series.t.size), "vehicles": vehicles,
+               "duration_s": float(series.t[-1] - series.t[0]), "malformed": bad, **dataclasses.asdict(m)}
+        text = json.dumps(doc, indent=2)
+        if args.summary:
+            Path(args.summary).write_text(text)
+        else:
+            print(text)
+        if args.plot:
+            from services.traffic.plots import plot_headway
+
+            plot_headway(series, m, args.plot, title=f"{rec.name} ({args.cabin})")
+        return 0
+
+    return run_cli(prog, body)
+
+
+SUBCOMMANDS = {"simulate": simulate_main, "road": road_main, "metrics": metrics_main}
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "minisim traffic") -> int:

@@ -34,7 +34,9 @@ Definitions (the parameters are :class:`HeadwayParams`):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -151,3 +153,44 @@ def headway_metrics(t: npt.ArrayLike, gap: npt.ArrayLike, ego_speed: npt.ArrayLi
     return HeadwayMetrics(mean_headway_time_s=mean_ht, sd_headway_time_s=sd_ht, mean_distance_headway_m=mean_dh,
                           var_deceleration=var_dec, min_ttc_s=min_ttc, collisions=collision_count(g),
                           following_s=following_s)
+
+
+class EgoSample(NamedTuple):
+    """One time step of one ego, as read from a :class:`~services.traffic.world.Snapshot` or a recorded
+    ``world/traffic`` message: ``gap`` and ``lead_speed`` are NaN without a leader."""
+
+    t: float  # [s]
+    ego_speed: float  # [m/s]
+    ego_accel: float  # [m/s²]
+    gap: float  # [m] bumper to bumper
+    lead_speed: float  # [m/s]
+
+
+class EgoSeries(NamedTuple):
+    """Arrays of :class:`EgoSample` fields, in time order (the inputs of :func:`headway_metrics`)."""
+
+    t: FloatArray
+    ego_speed: FloatArray
+    ego_accel: FloatArray
+    gap: FloatArray
+    lead_speed: FloatArray
+
+    def time_headway(self, p: HeadwayParams = HeadwayParams()) -> FloatArray:
+        """``gap / ego_speed`` [s] per sample, NaN without leader or below ``p.v_min_mps`` (undefined there)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(np.isfinite(self.gap) & (self.ego_speed > p.v_min_mps), self.gap / self.ego_speed,
+                            np.nan)
+
+    def metrics(self, p: HeadwayParams = HeadwayParams()) -> HeadwayMetrics:
+        return headway_metrics(self.t, self.gap, self.ego_speed, self.ego_accel, self.lead_speed, p)
+
+
+def ego_series(samples: Iterable[EgoSample]) -> EgoSeries:
+    """Samples sorted by ``t``; a sample whose ``t`` repeats an earlier one (a re-sent message) is dropped."""
+    rows = sorted(samples, key=lambda s: s.t)
+    keep: list[EgoSample] = []
+    for s in rows:
+        if math.isfinite(s.t) and (not keep or s.t > keep[-1].t):
+            keep.append(s)
+    cols = np.array(keep, dtype=np.float64).reshape(-1, 5).T
+    return EgoSeries(*(np.ascontiguousarray(c) for c in cols))

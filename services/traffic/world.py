@@ -46,7 +46,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.traffic.coupling import EgoGeometry, Pose, pose_to_sumo, sumo_angle_to_yaw, sumo_vehicle_to_pose
-from services.traffic.metrics import headway_metrics
+from services.traffic.metrics import EgoSample, ego_series
 from services.traffic.scenario import (
     Scenario,
     VehicleTypeSpec,
@@ -402,6 +402,44 @@ class World:
             ttc = ttc if ttc is not None and math.isfinite(ttc) else None
         return EgoInfo(cabin=cabin, vehicle_id=vid, leader_id=leader_id, gap=gap, time_headway=th, ttc=ttc)
 
+    def add_background(self, count: int, speed_mps: float = 15.0, vtype: str = EGO_TYPE) -> int:
+        """Insert ``count`` vehicles ``bg_<k>`` spread evenly over every lane but the ego's (density studies,
+        the benchmark); each departs on its lane's edge at ``speed_mps``, or slower when the spacing is too
+        short for that speed. Steps SUMO (up to 1 s) until none is pending and returns how many were inserted
+        (fewer when the lanes cannot hold ``count`` vehicles at SUMO's safe spacing)."""
+        if count < 0:
+            raise ValueError(f"count must be >= 0, got {count}")
+        ts = self._ts
+        lanes = [lid for lid in ts.lane.getIDList()
+                 if not lid.startswith(":") and lid != self.sc.ego.lane and ts.lane.getLength(lid) > 20.0]
+        if not lanes or count == 0:
+            return 0
+        margin = 100.0  # [m] clear of each lane's start, where flows insert their vehicles
+        usable = {lid: max(float(ts.lane.getLength(lid)) - margin - 10.0, 0.0) for lid in lanes}
+        total = sum(usable.values())
+        k = 0
+        for j, lid in enumerate(lanes):
+            edge, idx = lid.rsplit("_", 1)
+            route = f"bg_route_{edge}"
+            if route not in ts.route.getIDList():
+                ts.route.add(route, [edge])
+            n = count - k if j == len(lanes) - 1 else round(count * usable[lid] / total)
+            if n <= 0:
+                continue
+            # depart no faster than the spacing allows (IDM-like: gap ≥ 2.5 m + 1.5 s · v), or SUMO refuses
+            gap = usable[lid] / n - float(ts.vehicletype.getLength(vtype))
+            speed = min(speed_mps, max((gap - 2.5) / 1.5, 0.0))
+            for i in range(n):
+                ts.vehicle.add(f"bg_{k}", route, typeID=vtype, departLane=idx,
+                               departPos=repr(margin + usable[lid] * (i + 0.5) / n), departSpeed=repr(speed))
+                k += 1
+        for _ in range(100):  # SUMO inserts a few per lane and step; give it up to 1 s of simulated time
+            ts.simulationStep()
+            if not ts.simulation.getPendingVehicles():
+                break
+        present = set(ts.vehicle.getIDList())
+        return sum(1 for i in range(k) if f"bg_{i}" in present)
+
     # ------------------------------------------------------------------------------------------- queries
 
     def road(self) -> Road:
@@ -474,23 +512,35 @@ def simulate(sc: Scenario, net_file: Path, *, duration_s: float, seed: int = 0, 
     return snaps, summarize(snaps)
 
 
+def snapshot_sample(snap: Snapshot, cabin: str = "cab0") -> EgoSample | None:
+    """``cabin``'s ego in ``snap`` (None when its ego is not in the world at that step)."""
+    ego = next((e for e in snap.egos if e.cabin == cabin), None)
+    if ego is None:
+        return None
+    me = lead = None
+    for veh in snap.vehicles:
+        if veh.id == ego.vehicle_id:
+            me = veh
+        elif veh.id == ego.leader_id:
+            lead = veh
+    if me is None:
+        return None
+    if ego.gap is None or lead is None:
+        return EgoSample(snap.t, me.speed, me.accel, math.nan, math.nan)
+    return EgoSample(snap.t, me.speed, me.accel, ego.gap, lead.speed)
+
+
 def summarize(snaps: Sequence[Snapshot], cabin: str = "cab0") -> dict[str, object]:
     """The SUMMARY dict of a run (:func:`simulate`)."""
     t = np.array([s.t for s in snaps])
-    gap, v, a, vl, lead_v, lead_a = (np.full(len(snaps), np.nan) for _ in range(6))
+    lead_v, lead_a = np.full(len(snaps), np.nan), np.full(len(snaps), np.nan)
     ids: set[str] = set()
     for i, s in enumerate(snaps):
-        by_id = {veh.id: veh for veh in s.vehicles}
-        ids.update(by_id)
-        ego = next((e for e in s.egos if e.cabin == cabin), None)
-        if ego is not None and ego.vehicle_id in by_id:
-            v[i], a[i] = by_id[ego.vehicle_id].speed, by_id[ego.vehicle_id].accel
-            if ego.gap is not None and ego.leader_id in by_id:
-                gap[i], vl[i] = ego.gap, by_id[ego.leader_id].speed
-        if "lead_0" in by_id:
-            lead_v[i], lead_a[i] = by_id["lead_0"].speed, by_id["lead_0"].accel
-    ok = np.isfinite(v)
-    m = headway_metrics(t[ok], gap[ok], v[ok], a[ok], vl[ok])
+        for veh in s.vehicles:
+            ids.add(veh.id)
+            if veh.id == "lead_0":
+                lead_v[i], lead_a[i] = veh.speed, veh.accel
+    m = ego_series(x for x in (snapshot_sample(s, cabin) for s in snaps) if x is not None).metrics()
     has_lead = bool(np.isfinite(lead_v).any())
     return {
         "vehicles": len(ids),

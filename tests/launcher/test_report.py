@@ -64,3 +64,16 @@ def test_report_cli_writes_html_and_figures(tmp_path: Path) -> None:
 
 def test_report_of_a_missing_source_is_exit_2(tmp_path: Path, capsys: object) -> None:
     assert main(["report", str(tmp_path / "nothing")]) == 2
+
+
+def test_report_has_the_headway_section_when_traffic_was_recorded(tmp_path: Path) -> None:
+    from tests.traffic.test_metrics_cli import _recording
+
+    rec = tmp_path / "traffic.mcap"
+    _recording(rec)   # 20 s, HT 1.5 s, VARdec 1.0 (tests/traffic/test_metrics_cli.py)
+    assert main(["report", str(rec), "--out", str(tmp_path / "out")]) == 0
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert "Headway (cab0)" in page
+    assert re.search(r"<td>mean time headway \[s\]</td><td>1\.50</td>", page)
+    assert re.search(r"<td>VARdec \[m²/s⁴\]</td><td>1\.000</td>", page)
+    assert (tmp_path / "out" / "headway.png").read_bytes()[:8] == PNG_MAGIC

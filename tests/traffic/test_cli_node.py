@@ -34,14 +34,15 @@ def test_road_json_and_simulate(tmp_path: Path) -> None:
     spawn = next(ln for ln in doc["lanes"] if ln["id"] == doc["spawn_lane"])
     assert len(spawn["xs"]) >= 2 and spawn["width"] > 2.5
     assert min(spawn["xs"]) <= doc["spawn_x"] <= max(spawn["xs"])       # the spawn pose is on its lane
-    out, summ = tmp_path / "o.csv", tmp_path / "s.json"
+    out, summ, png = tmp_path / "o.csv", tmp_path / "s.json", tmp_path / "s.png"
     res = cli("simulate", "--scenario", "platoon", "--duration", "30", "--cache", str(tmp_path),
-              "--output", str(out), "--summary", str(summ))
+              "--output", str(out), "--summary", str(summ), "--plot", str(png))
     assert res.returncode == 0, res.stderr
     s = json.loads(summ.read_text())
     assert set(s) == SUMMARY_KEYS and s["collisions"] == 0 and 0.5 < s["mean_headway_time_s"] < 5
     header = out.read_text().splitlines()[0].split(",")
     assert header[:3] == ["t", "ego_x", "ego_y"] and len(out.read_text().splitlines()) > 2000  # 100 Hz
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
 def test_bad_scenario_exits_2(tmp_path: Path) -> None:

@@ -149,6 +149,20 @@ def test_a_sumo_error_on_one_vehicle_is_counted_and_the_run_goes_on(net: Path) -
         assert w.errors == 3  # lead_0's setSpeed fails once per step
         assert [v.id for v in snaps[-1].vehicles] == ["ego_cab0"]
         assert snaps[-1].egos[0].leader_id == "" and snaps[-1].egos[0].gap is None
+        # a subscription result that lacks a variable (or carries a bad one) drops that vehicle, counted
+        assert w._vehicle("broken", {}) is None and w.errors == 4
+
+
+def test_background_vehicles_fill_the_other_lanes(net: Path) -> None:
+    sc = straight({"count": 1, "spacing_m": 30.0})
+    with World(sc, net) as w:
+        assert w.add_background(60, speed_mps=10.0) == 60
+        snap = w.step()
+        bg = [v for v in snap.vehicles if v.id.startswith("bg_")]
+        assert len(bg) == 60 and all(v.lane != sc.ego.lane for v in bg)
+        assert len({v.lane for v in bg}) == 5           # every lane but the ego's (3 + 3 lanes)
+        assert all(abs(v.speed - 10.0) < 1.0 for v in bg)
+        assert w.errors == 0
 
 
 def _ring_run(seed: int) -> list[Snapshot]:
