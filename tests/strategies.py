@@ -35,6 +35,8 @@ def for_type(t: mi.Type) -> st.SearchStrategy[Any]:
         return st.one_of(*[for_type(u) for u in t.types])
     if isinstance(t, mi.StructType):
         return for_struct(t.cls)
+    if isinstance(t, mi.LiteralType):
+        return st.sampled_from(t.values)
     raise NotImplementedError(f"no strategy for {t!r}")
 
 

@@ -89,6 +89,10 @@ class CabinKeys:
     def estop(self) -> str:
         return f"{self.prefix}/safety/estop"
 
+    @property
+    def gateway_command(self) -> str:
+        return f"{self.prefix}/gateway_can/command"
+
     def status(self, service: str) -> str:
         return f"{self.prefix}/{check_chunk(service, 'service name')}/status"
 
@@ -134,6 +138,7 @@ CABIN_TOPIC_TYPES: dict[str, str] = {
     "haptics/torque": "HapticsTorque",
     "drives/state": "DrivesState",
     "safety/estop": "EStop",
+    "gateway_can/command": "GatewayCommand",
 }
 WORLD_KEY_TYPES: dict[str, str] = {
     WORLD_TRAFFIC: "WorldTraffic",

@@ -27,7 +27,7 @@ import operator
 import types
 import typing
 from collections.abc import Iterator
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
@@ -303,6 +303,10 @@ class DrivesState(Message, kw_only=True):
     """SYNC cycles sent since start."""
     missed_syncs: int = 0
     """SYNC cycles whose deadline was missed."""
+    estop: bool = False
+    """True while an e-stop is latched (acknowledges ``safety/estop``: senders repeat it until they see this)."""
+    command_seq: int = 0
+    """``seq`` of the last ``gateway_can/command`` carried out (acknowledgement for its sender)."""
 
 
 class EStop(Message, kw_only=True):
@@ -312,6 +316,19 @@ class EStop(Message, kw_only=True):
     """True to stop; False to release (the gateway still needs a reset command to run again)."""
     reason: str = ""
     """Who or what pressed it."""
+
+
+class GatewayCommand(Message, kw_only=True):
+    """Operator command to the gateway (``minisim/<cabin>/gateway_can/command``); repeated by its sender until
+    ``drives/state`` shows ``command_seq == seq``."""
+
+    command: Literal["reset", "neutral", "resume", "hold"]
+    """'reset': clear a fault or a released e-stop and enable again (after the neutral check); 'neutral': return
+    to neutral and hold; 'resume': track setpoints again after neutral/hold; 'hold': stop where it is."""
+    seq: Annotated[int, msgspec.Meta(ge=1)] = 1
+    """Increasing per sender; the gateway ignores a seq it has already carried out."""
+    reason: str = ""
+    """Who asked and why (logged by the gateway)."""
 
 
 # --- traffic ---------------------------------------------------------------------------------------
@@ -477,6 +494,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         HapticsTorque,
         DrivesState,
         EStop,
+        GatewayCommand,
         WorldTraffic,
         RoadGeometry,
         Status,

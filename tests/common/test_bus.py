@@ -40,6 +40,7 @@ def sample_of(cls: type[messages.Message]) -> messages.Message:
                              egos=[messages.EgoHeadway(cabin="cab0", vehicle_id="ego", leader_id="lead",
                                                        gap=20.0, time_headway=1.4, ttc=None)]),
         "DriverInput": dict(throttle=0.4, gear=2, steer=-0.1),
+        "GatewayCommand": dict(command="reset", seq=7, reason="operator"),
         "VehicleState": dict(x=3.0, y=-1.0, speed=12.5, engine_rpm=2100.0, gear=3),
     }
     return cls(t=1.25, stamp_ns=time.time_ns(), **extra.get(cls.__name__, {}))
@@ -49,7 +50,8 @@ def key_for(cls: type[messages.Message], k: CabinKeys) -> str:
     return {
         "DriverInput": k.driver_input, "VehicleState": k.vehicle_state, "PlatformSetpoint": k.platform_setpoint,
         "SeatSetpoint": k.seat_setpoint, "HapticsTorque": k.haptics_torque, "DrivesState": k.drives_state,
-        "EStop": k.estop, "WorldTraffic": "minisim/world/traffic", "Status": k.status("svc"),
+        "EStop": k.estop, "GatewayCommand": k.gateway_command, "WorldTraffic": "minisim/world/traffic",
+        "Status": k.status("svc"),
         "RoadGeometry": "minisim/world/road",
     }[cls.__name__]
 
