@@ -21,6 +21,7 @@ from rich.table import Table
 from benchmarks import (
     bench_codec,
     bench_cueing,
+    bench_drives,
     bench_latency,
     bench_loop,
     bench_recorder,
@@ -37,6 +38,7 @@ BENCHMARKS: dict[str, Runner] = {
     "cueing": bench_cueing.run,
     "vehicle": bench_vehicle.run,
     "traffic": bench_traffic.run,
+    "drives": bench_drives.run,
 }
 
 

@@ -52,5 +52,21 @@ services:
     command: ["minisim-cueing", "--algorithm", "classical",
               "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
 
+  # The CANopen master and the safety envelope. With real drives: run this container on the machine wired to
+  # the CAN bus with `network_mode: host`, `--can-interface socketcan --can-channel can0`, and drop `drives`.
+  gateway_can:
+    <<: *service
+    command: ["minisim-gateway-can", "--can-interface", "udp_multicast",
+              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
+
+  # The drive emulator shares the gateway's network namespace: its emulated CAN bus (UDP multicast) then stays
+  # on that namespace's own interfaces, as on one machine (multicast does not cross Docker bridges).
+  drives:
+    <<: *service
+    network_mode: "service:gateway_can"
+    depends_on: [zenoh, gateway_can]
+    command: ["minisim-drives", "--can-interface", "udp_multicast",
+              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
+
 volumes:
   minisim-data:

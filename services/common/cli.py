@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import logging
+import math
 import signal
 import sys
 import threading
@@ -51,6 +52,17 @@ def _cabin(value: str) -> str:
         return check_chunk(value, "cabin id")
     except InvalidIdError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def positive_float(value: str) -> float:
+    """argparse type: a finite number > 0 (rates, timeouts), with a one-line reason otherwise."""
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {value!r}")
+    return v
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -10,6 +10,12 @@ in a burst: the tick index jumps by the number of missed deadlines, each one is 
 and the most recent passed deadline runs at once (late by less than one period). A caller that needs
 simulated time keeps it from the tick index (``k · period``), so it stays locked to the wall clock.
 
+Catch-up. With ``catch_up = n > 0`` a loop that fell behind by at most ``n`` whole periods does not skip:
+it runs the overdue ticks one after the other, at once, until it is back on its deadlines (each tick that
+starts a whole period or more after its deadline is counted in ``late``). Only a lag of more than ``n``
+periods is skipped (and counted in ``overruns``). A SYNC master uses it so that every cycle reaches the
+drives — a SYNC-driven drive advances one period per SYNC, and a skipped SYNC would be a lost cycle.
+
 Sleeping is hybrid: ``time.sleep`` until ``spin_us`` before the deadline, then a busy wait, which gives
 tens-of-µs accuracy at 1 kHz for a bounded CPU cost (``spin_us=0`` sleeps only).
 
@@ -95,9 +101,12 @@ class RateLoop:
     """
 
     def __init__(self, rate_hz: float, clock: Clock | None = None, *, window: int = 10_000,
-                 spin_us: float = 100.0) -> None:
+                 spin_us: float = 100.0, catch_up: int = 0) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate must be positive, got {rate_hz!r}")
+        if catch_up < 0:
+            raise ValueError(f"catch_up must be >= 0, got {catch_up!r}")
+        self.catch_up = catch_up
         self.rate_hz = float(rate_hz)
         self.period_ns = round(1e9 / rate_hz)
         # the busy-wait never exceeds a tenth of the period (a 10 kHz loop must not spin all the time)
@@ -106,6 +115,7 @@ class RateLoop:
         self.tick = -1
         self.ticks = 0
         self.overruns = 0
+        self.late = 0
         self._window = window
         self._lateness = np.zeros(window, dtype=np.int64)
         self._jitter = np.zeros(window, dtype=np.int64)
@@ -134,7 +144,9 @@ class RateLoop:
         deadline = self.deadline_ns(nxt)
         if now > deadline:
             missed = (now - deadline) // self.period_ns
-            if missed:
+            if missed and missed <= self.catch_up:
+                self.late += 1                     # run this overdue tick now; the next ones catch up
+            elif missed:
                 nxt += missed
                 self.overruns += missed
                 deadline = self.deadline_ns(nxt)

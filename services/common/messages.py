@@ -300,9 +300,10 @@ class DrivesState(Message, kw_only=True):
     fault: str = ""
     """Empty when healthy, otherwise the gateway's fault description."""
     sync_count: int = 0
-    """SYNC cycles sent since start."""
+    """The SYNC cycle whose feedback this state reports (cycles sent since start; the drives advance one period
+    per SYNC, so ``sync_count · period`` is the drives' own time)."""
     missed_syncs: int = 0
-    """SYNC cycles whose deadline was missed."""
+    """SYNC cycles skipped since start (the gateway's loop stalled longer than its catch-up bound)."""
     estop: bool = False
     """True while an e-stop is latched (acknowledges ``safety/estop``: senders repeat it until they see this)."""
     command_seq: int = 0

@@ -29,6 +29,7 @@ SERVICE_TOOLS: dict[str, str] = {
     "cueing": "services.cueing.cli",
     "seat": "services.seat.cli",
     "haptics": "services.haptics.cli",
+    "gateway_can": "services.gateway_can.cli",
     "experiment": "services.launcher.experiment",
 }
 

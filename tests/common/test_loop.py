@@ -48,6 +48,21 @@ def test_overruns_are_counted_and_skipped_not_caught_up() -> None:
     assert loop.wait() == 6 and clock.now_ns() == 6 * PERIOD
 
 
+def test_catch_up_runs_every_overdue_tick_within_its_bound() -> None:
+    clock = FakeClock()
+    loop = RateLoop(1000.0, clock, catch_up=3)
+    assert loop.wait() == 0
+    clock.advance(3_500_000)       # 3.5 periods: 3 whole periods behind, within the bound: nothing skipped
+    assert [loop.wait() for _ in range(3)] == [1, 2, 3]
+    assert clock.now_ns() == 3_500_000            # 1, 2 and 3 ran at once (overdue), without sleeping
+    assert loop.late == 2 and loop.overruns == 0  # 1 and 2 started ≥ one period late; 3 only 0.5 period
+    assert loop.wait() == 4 and clock.now_ns() == 4 * PERIOD    # back on the grid
+    clock.advance(5_500_000)       # 5 periods behind: more than 3 → skipped as without catch-up
+    assert loop.wait() == 9 and loop.overruns == 4 and loop.late == 2
+    with pytest.raises(ValueError):
+        RateLoop(1000.0, clock, catch_up=-1)
+
+
 def test_jitter_statistics_match_numpy_on_a_known_sequence() -> None:
     latencies = [0, 10_000, 0, 50_000, 20_000, 0, 0, 90_000, 5_000, 0] * 30
     it = iter(latencies)

@@ -1,0 +1,124 @@
+"""``minisim-gateway-can`` / ``python -m services.gateway_can``: the CANopen gateway to the platform's drives."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import can
+
+from services.common.bus import Node
+from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, run_service
+from services.common.params import CONFIG_DIR
+from services.gateway_can import canbus, plant, safety
+from services.gateway_can import objects as ob
+from services.gateway_can.cabin import CabinDecoder, load_dbc
+from services.gateway_can.master import Master, MasterConfig
+from services.gateway_can.node import Gateway, GatewayOptions, run_node
+
+
+def parser(prog: str = "minisim-gateway-can") -> Parser:
+    p = Parser(prog=prog, description="CANopen CiA 402 gateway: cueing/platform_setpoint, seat/setpoint and "
+               "haptics/torque through the safety envelope to the drives at the SYNC rate; drives/state from "
+               "Kalman-filtered feedback; safety/estop → quick stop; gateway_can/command (reset, neutral, resume, "
+               "hold).")
+    canbus.add_can_arguments(p)
+    p.add_argument("--eds-dir", default=None, metavar="DIR",
+                   help="folder with rail.eds, seat.eds, wheel.eds (default config/drives)")
+    p.add_argument("--limits", default=None, metavar="TOML", help="safety envelope (default config/gateway.toml)")
+    p.add_argument("--platform", default=None, metavar="TOML",
+                   help="plant parameters for the Kalman filters' torque model (default config/platform.toml)")
+    p.add_argument("--sync-hz", type=positive_float, default=1000.0, metavar="HZ", help="SYNC rate (1000)")
+    p.add_argument("--state-rate", type=positive_float, default=250.0, metavar="HZ",
+                   help="drives/state rate, a divisor of the SYNC rate (250)")
+    p.add_argument("--cabin-input", action="store_true",
+                   help="decode the cabin board's frames (config/cabin.dbc) into driver/input at 100 Hz")
+    p.add_argument("--boot-timeout", type=positive_float, default=5.0, metavar="S",
+                   help="wait this long for each drive's boot-up or heartbeat (5)")
+    p.add_argument("--heartbeat-ms", type=int, default=20, metavar="MS",
+                   help="producer heartbeat written to the drives (0x1017); 3 periods of silence = fault (20: the "
+                        "EDS default of 10 ms gave 30 ms, and the emulator's heartbeat thread was seen 57 ms late "
+                        "on a loaded 2-CPU machine)")
+    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                   help="run the SYNC loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
+    p.add_argument("--sync-catch-up", type=int, default=20, metavar="N",
+                   help="send up to N overdue SYNCs at once after a stall instead of skipping them (20; 0 skips)")
+    p.add_argument("--axes", default="rail,seat,wheel", metavar="A,B", help="axes to drive (rail,seat,wheel)")
+    p.add_argument("--verbose", "-v", action="store_true")
+    add_bus_arguments(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    def body(args: argparse.Namespace, node: Node) -> int:
+        if args.sync_hz > 2000:
+            raise UsageError(f"--sync-hz must be at most 2000, got {args.sync_hz:g}")
+        every = args.sync_hz / args.state_rate
+        if every < 1 or abs(every - round(every)) > 1e-9:
+            raise UsageError(f"--state-rate must divide --sync-hz ({args.sync_hz:g}), got {args.state_rate:g}")
+        if not 0 <= args.realtime <= 99:
+            raise UsageError(f"--realtime must be 0..99, got {args.realtime}")
+        if not 1 <= args.heartbeat_ms <= 1000:
+            raise UsageError(f"--heartbeat-ms must be 1..1000, got {args.heartbeat_ms}")
+        names = [a.strip() for a in args.axes.split(",") if a.strip()]
+        if not names or any(a not in ob.AXES for a in names) or len(set(names)) != len(names):
+            raise UsageError(f"--axes: expected distinct names among {', '.join(ob.AXES)}, got {args.axes!r}")
+        if args.eds_dir is not None and not Path(args.eds_dir).is_dir():
+            raise UsageError(f"--eds-dir {args.eds_dir}: not a directory")
+        for a in names:
+            if not ob.eds_path(a, args.eds_dir).is_file():
+                raise UsageError(f"EDS file not found: {ob.eds_path(a, args.eds_dir)}")
+        limits = safety.load_limits(args.limits)
+        platform = _platform(args.platform)
+        if args.sync_catch_up < 0:
+            raise UsageError(f"--sync-catch-up must be >= 0, got {args.sync_catch_up}")
+        try:
+            opts = canbus.can_options(args)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        gopts = GatewayOptions(sync_hz=args.sync_hz, state_every=round(every), boot_timeout=args.boot_timeout,
+                               cabin_every=max(1, round(args.sync_hz / 100.0)), catch_up=args.sync_catch_up)
+        decoder = CabinDecoder(load_dbc()) if args.cabin_input else None
+        try:
+            bus = canbus.open_bus(opts)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise UsageError(f"cannot open CAN bus {opts.interface} {opts.channel}: {exc}") from None
+        try:
+            listeners = [_CabinListener(decoder)] if decoder is not None else []
+            master = Master(bus, MasterConfig(axes=tuple(names), eds_dir=args.eds_dir,
+                                              heartbeat_ms=args.heartbeat_ms), listeners=listeners)
+            try:
+                gw = Gateway(master, limits, gopts, platform)
+                node.log.info("gateway on %s %s port %d: SYNC %g Hz, drives/state %g Hz, axes %s",
+                              opts.interface, opts.channel, opts.port, args.sync_hz, args.state_rate,
+                              ",".join(names))
+                return run_node(node, gw, bitrate=opts.bitrate, cabin_decoder=decoder, realtime=args.realtime)
+            finally:
+                master.close()
+        finally:
+            bus.shutdown()
+
+    return run_service("minisim-gateway-can", "gateway_can", parser(), argv, body)
+
+
+def _platform(path: str | None) -> tuple[plant.RailParams, plant.SeatParams, plant.WheelParams] | None:
+    if path is None and not (CONFIG_DIR / "platform.toml").is_file():
+        return None
+    return plant.load_platform(path)
+
+
+class _CabinListener(can.Listener):
+    """Feeds every frame to the cabin decoder (notifier thread; the decoder never raises)."""
+
+    def __init__(self, decoder: CabinDecoder) -> None:
+        self.decoder = decoder
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.decoder.feed(msg, time.monotonic())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""The CAN options shared by the gateway and the drive emulator, and the bus they open.
+
+``--can-interface`` picks a python-can backend by name (python-can's own ``interface=`` argument):
+
+* ``udp_multicast`` (default) — python-can's ``UdpMulticastBus``: every process on the machine that joins the
+  same group and port sees every frame, so the emulator and the gateway run as separate processes without vcan.
+  Classic CAN frames only (``fd=False``). The default group is ``UdpMulticastBus.DEFAULT_GROUP_IPv4``; the
+  UDP port defaults to 43113, and tests give each run a free port of its own, because a Linux socket bound to a
+  port receives the datagrams of every group joined on that port.
+* ``socketcan`` — real drives (``can0``); the bit rate is set with ``ip link``, not here.
+* ``virtual`` — python-can's in-process bus (several buses with the same channel in one process).
+
+``--bitrate`` is passed to socketcan set-ups that accept it and is used for bus-load figures
+(:func:`frame_bits`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+
+INTERFACES = ("udp_multicast", "socketcan", "virtual")
+DEFAULT_INTERFACE = "udp_multicast"
+DEFAULT_PORT = 43113
+DEFAULT_BITRATE = 1_000_000
+DEFAULT_CHANNELS: dict[str, str] = {
+    "udp_multicast": UdpMulticastBus.DEFAULT_GROUP_IPv4,
+    "socketcan": "can0",
+    "virtual": "minisim",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class CanOptions:
+    """How to reach the CAN bus (the shared ``--can-*`` options)."""
+
+    interface: str = DEFAULT_INTERFACE
+    """python-can interface name: 'udp_multicast', 'socketcan' or 'virtual'."""
+    channel: str = DEFAULT_CHANNELS[DEFAULT_INTERFACE]
+    """Multicast group (udp_multicast), network device (socketcan) or channel name (virtual)."""
+    bitrate: int = DEFAULT_BITRATE
+    """Nominal bit rate [bit/s] (bus-load figures; socketcan)."""
+    port: int = DEFAULT_PORT
+    """UDP port of the multicast group (udp_multicast only)."""
+
+    def __post_init__(self) -> None:
+        if self.interface not in INTERFACES:
+            raise ValueError(f"invalid CAN interface {self.interface!r}: expected one of {', '.join(INTERFACES)}")
+        if not self.channel:
+            raise ValueError("empty CAN channel")
+        if not 10_000 <= self.bitrate <= 1_000_000:
+            raise ValueError(f"invalid bit rate {self.bitrate}: expected 10000..1000000 bit/s")
+        if not 1 <= self.port <= 65535:
+            raise ValueError(f"invalid UDP port {self.port}: expected 1..65535")
+
+
+def _port(value: str) -> int:
+    try:
+        port = int(value, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid port {value!r}: expected an integer 1..65535") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"invalid port {value!r}: expected 1..65535")
+    return port
+
+
+def _bitrate(value: str) -> int:
+    try:
+        rate = int(float(value))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid bit rate {value!r}: expected bit/s, e.g. 1000000") from None
+    if not 10_000 <= rate <= 1_000_000:
+        raise argparse.ArgumentTypeError(f"invalid bit rate {value!r}: expected 10000..1000000 bit/s")
+    return rate
+
+
+def add_can_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--can-interface``, ``--can-channel``, ``--bitrate`` and ``--can-port`` (in a group of their own)."""
+    g = parser.add_argument_group("CAN bus")
+    g.add_argument("--can-interface", choices=INTERFACES, default=DEFAULT_INTERFACE,
+                   help=f"python-can interface ({DEFAULT_INTERFACE})")
+    g.add_argument("--can-channel", default=None, metavar="CHANNEL",
+                   help="multicast group, network device or virtual channel (default: "
+                        + ", ".join(f"{k} {v}" for k, v in DEFAULT_CHANNELS.items()) + ")")
+    g.add_argument("--bitrate", type=_bitrate, default=DEFAULT_BITRATE, metavar="BIT/S",
+                   help=f"nominal bit rate, for socketcan and bus-load figures ({DEFAULT_BITRATE})")
+    g.add_argument("--can-port", type=_port, default=DEFAULT_PORT, metavar="PORT",
+                   help=f"UDP port of the udp_multicast group ({DEFAULT_PORT})")
+
+
+def can_options(args: argparse.Namespace) -> CanOptions:
+    """The :class:`CanOptions` given by the options of :func:`add_can_arguments` on ``args``."""
+    interface = args.can_interface
+    return CanOptions(interface=interface, channel=args.can_channel or DEFAULT_CHANNELS[interface],
+                      bitrate=args.bitrate, port=args.can_port)
+
+
+def can_argv(opts: CanOptions) -> list[str]:
+    """Command-line arguments that reproduce ``opts`` (for starting the emulator from the gateway or a test)."""
+    return ["--can-interface", opts.interface, "--can-channel", opts.channel, "--bitrate", str(opts.bitrate),
+            "--can-port", str(opts.port)]
+
+
+def open_bus(opts: CanOptions) -> can.BusABC:
+    """Open the python-can bus described by ``opts`` (classic CAN frames; own frames not received)."""
+    if opts.interface == "udp_multicast":
+        return can.Bus(interface="udp_multicast", channel=opts.channel, port=opts.port, fd=False)
+    if opts.interface == "socketcan":
+        return can.Bus(interface="socketcan", channel=opts.channel)
+    return can.Bus(interface="virtual", channel=opts.channel, receive_own_messages=False)
+
+
+def frame_bits(dlc: int, extended: bool = False) -> int:
+    """Nominal length of a classic data frame in bits, with worst-case bit stuffing and the 3-bit intermission.
+
+    Davis, Burns, Bril, Lukkien, "Controller Area Network (CAN) schedulability analysis: refuted, revisited and
+    revised", Real-Time Systems 35 (2007), eq. (2): 8n + g + 13 + ⌊(g + 8n − 1)/4⌋ with g = 34 stuffed bits of
+    header and CRC for 11-bit identifiers (54 for 29-bit). 8 data bytes, standard id → 135 bits.
+    """
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"invalid DLC {dlc}: expected 0..8")
+    g = 54 if extended else 34
+    return 8 * dlc + g + 13 + (g + 8 * dlc - 1) // 4

@@ -1,0 +1,715 @@
+"""``minisim-drives`` / ``python -m services.gateway_can.drives``: the emulated CANopen drives on a CAN bus.
+
+One canopen ``LocalNode`` per axis (node ids 1 rail, 2 seat, 3 wheel), each with the object dictionary of its
+EDS file (``config/drives/*.eds``), so any standard CANopen master can drive them:
+
+* NMT slave: boot-up message (0x700 + id, data 0) after start and after NMT reset node / reset communication,
+  then Pre-operational; NMT start → Operational, stop → Stopped, enter pre-operational. SDO in Pre-operational
+  and Operational, PDOs in Operational only, EMCY unless Stopped (CiA 301 §7.3.2.2).
+* Heartbeat producer at 0x1017 [ms] (written by SDO: takes effect at once; 0 switches it off), one thread for
+  the three nodes. Heartbeat consumer 0x1016:1 (node id in bits 16–23, time [ms] in 0–15): a missing heartbeat
+  of that node for longer than the time faults the drive with EMCY 0x8130.
+* SDO server (expedited, segmented, block: canopen's SdoServer) for every object. The objects the emulator owns
+  (statusword, actual values, controlword, targets, modes, error code and register) are read from and written
+  to the :class:`~services.gateway_can.emulator.DriveAxis` — a controlword written by SDO acts at once, exactly as
+  the profile defines, so a master can enable a drive with SDO writes only. Refused values (an unsupported mode,
+  a bad PDO mapping) are SDO aborts 0x06090030 / 0x06040041.
+* RPDO1 (transmission type 1): the payload received is kept and applied at the next SYNC — through the same
+  DriveAxis.write as an SDO write — before the step. The layouts used for unpacking and packing follow the
+  mapping objects 0x1600/0x1A00/0x1A01 (and the COB-IDs 0x1400/0x1800/0x1801) as a master wrote them; a mapping
+  is checked when its sub-index 0 is written (CiA 301 §7.4.8.3 mapping procedure).
+* SYNC (0x80, 0 or 1 data byte): every axis is stepped by one communication cycle period (0x1006, 1 ms), then
+  the TPDOs of the operational nodes are sent (type n: every n-th SYNC), packed with ``struct`` from the mapping.
+  EMCY (0x80 + id, 0x1014) for every fault: error code, error register 0x1001, 5 bytes.
+* Malformed frames (a NMT command or SDO request of the wrong length, a SYNC of more than one byte, an RPDO
+  shorter than its mapping, an undecodable datagram) are counted and dropped; the node keeps running.
+
+The receive loop is our own (``bus.recv`` in one thread, not ``can.Notifier``), so a broken datagram cannot stop
+it, and SDO, NMT and SYNC are handled in that one thread: the axes need no locks.
+
+The cabin's acquisition board is emulated too: pedals, lever (100 Hz) and buttons (10 Hz and on change) frames of
+``config/cabin.dbc`` from ``--cabin-trace CSV`` (t, throttle, brake, clutch, gear, buttons[, hand_torque];
+sample-and-hold in time, the last row held at the end) or ``--cabin-key`` (the cabin's ``driver/input`` on Zenoh,
+messages with source 'cabin' ignored, since the gateway publishes those from these very frames).
+
+The Zenoh side (unless ``--no-zenoh``): liveliness token ``drives``, status with per-axis 402 state, NMT state,
+faults, end-stop hits, SYNC count, frames in/out, malformed frames and the per-SYNC processing time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import canopen
+from canopen import objectdictionary as cod
+from canopen.sdo.exceptions import SdoAbortedError
+
+from services.common.cli import (
+    Parser,
+    UsageError,
+    add_bus_arguments,
+    parse,
+    read_csv,
+    run_cli,
+    run_service,
+    setup_logging,
+    stop_on_signals,
+)
+from services.common.loop import RateLoop
+from services.common.params import CONFIG_DIR
+from services.gateway_can import canbus, plant
+from services.gateway_can import objects as ob
+from services.gateway_can.emulator import DYNAMIC, DriveAxis
+
+log = logging.getLogger("minisim.drives")
+
+NMT_INITIALISING, NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 0, 4, 5, 127
+NMT_START, NMT_STOP, NMT_ENTER_PRE_OPERATIONAL, NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 1, 2, 128, 129, 130
+NMT_NAMES = {NMT_INITIALISING: "initialising", NMT_STOPPED: "stopped", NMT_OPERATIONAL: "operational",
+             NMT_PRE_OPERATIONAL: "pre-operational"}
+SYNC_ID = 0x080
+ABORT_VALUE_RANGE = 0x06090030
+ABORT_MAPPING = 0x06040041
+ABORT_READ_ONLY = 0x06010002
+
+
+@dataclass(slots=True)
+class _Pdo:
+    """A PDO as currently configured on one node (rebuilt when a master writes its objects)."""
+
+    layout: ob.PdoLayout
+    packer: struct.Struct
+    keys: tuple[tuple[int, int], ...]
+
+
+class DriveSlave:
+    """One axis on the bus: its LocalNode (SDO server, OD store), NMT state, PDO layouts and DriveAxis."""
+
+    def __init__(self, axis: DriveAxis, network: canopen.Network) -> None:
+        self.axis = axis
+        self.id = axis.node_id
+        self.od = axis.od
+        self.local = canopen.LocalNode(self.id, self.od)
+        network.add_node(self.local)
+        # NMT and the heartbeat are ours (canopen's NmtSlave stays in INITIALISING after a reset and runs its
+        # heartbeat through bus.send_periodic); the SDO server is canopen's.
+        network.unsubscribe(0, self.local.nmt.on_command)
+        self.local._write_callbacks.remove(self.local.nmt.on_write)
+        self.local.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
+        self.local.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
+        self.nmt = NMT_INITIALISING
+        self.rpdo: _Pdo | None = None
+        self.tpdos: list[_Pdo] = []
+        self.rpdo_data: bytes | None = None
+        self.dirty = True
+        self.heartbeat_ms = 0
+        self.consumer: tuple[int, float] | None = None     # (node id, timeout [s]) of 0x1016:1
+        self.last_heartbeat: dict[int, float] = {}
+        self.rebuild()
+
+    # --- OD access --------------------------------------------------------------------------------------
+
+    def value(self, index: int, subindex: int = 0) -> int:
+        """The current numeric value of an object (emulator-owned, written, or the EDS default)."""
+        v = self.axis.read(index, subindex)
+        if v is not None:
+            return v
+        var = ob.od_variable(self.od, index, subindex)
+        raw = self.local.data_store.get(index, {}).get(subindex)
+        if raw is not None:
+            return int(var.decode_raw(raw))
+        d = var.value if var.value is not None else var.default
+        return int(d) if d is not None else 0
+
+    def _on_read(self, index: int, subindex: int, od: cod.ODVariable) -> int | None:
+        return self.axis.read(index, subindex) if index in DYNAMIC else None
+
+    def _on_write(self, index: int, subindex: int, od: cod.ODVariable, data: bytes) -> None:
+        if od.data_type not in cod.NUMBER_TYPES:
+            return
+        value = int(od.decode_raw(data))
+        if 0x1400 <= index <= 0x1BFF:
+            self._check_pdo_write(index, subindex, value)
+            self.dirty = True
+            return
+        if index == ob.PRODUCER_HEARTBEAT:
+            self.heartbeat_ms = value
+            return
+        if index == ob.CONSUMER_HEARTBEAT:
+            self.dirty = True
+            return
+        try:
+            self.axis.write(index, subindex, value)
+        except ValueError as exc:
+            log.info("node %d: SDO write 0x%04X:%d = %d refused: %s", self.id, index, subindex, value, exc)
+            raise SdoAbortedError(ABORT_READ_ONLY if "read-only" in str(exc) else ABORT_VALUE_RANGE) from None
+
+    def _check_pdo_write(self, index: int, subindex: int, value: int) -> None:
+        if index in (ob.RPDO1_MAP, ob.TPDO1_MAP, ob.TPDO2_MAP) and subindex == 0 and value:
+            entries = tuple(ob.mapped_from_value(self.value(index, k)) for k in range(1, value + 1))
+            try:
+                ob.check_mapping(self.od, entries)
+            except ob.PdoMappingError as exc:
+                log.info("node %d: mapping 0x%04X refused: %s", self.id, index, exc)
+                raise SdoAbortedError(ABORT_MAPPING) from None
+            if value > 8:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+
+    def rebuild(self) -> None:
+        """Re-read the PDO layouts and the heartbeat objects from the OD (after writes)."""
+        self.dirty = False
+        read = self.value
+        try:
+            r = ob.pdo_layout(self.od, ob.RPDO1_COMM, ob.RPDO1_MAP, read)
+            self.rpdo = _Pdo(r, r.packer(), tuple((m.index, m.subindex) for m in r.entries)) if r.valid else None
+        except ob.PdoMappingError as exc:
+            log.warning("node %d: RPDO1 unusable: %s", self.id, exc)
+            self.rpdo = None
+        tpdos = []
+        for comm, mp in ((ob.TPDO1_COMM, ob.TPDO1_MAP), (ob.TPDO2_COMM, ob.TPDO2_MAP)):
+            try:
+                t = ob.pdo_layout(self.od, comm, mp, read)
+            except ob.PdoMappingError as exc:
+                log.warning("node %d: TPDO 0x%04X unusable: %s", self.id, comm, exc)
+                continue
+            if t.valid and t.entries:
+                tpdos.append(_Pdo(t, t.packer(), tuple((m.index, m.subindex) for m in t.entries)))
+        self.tpdos = tpdos
+        self.heartbeat_ms = read(ob.PRODUCER_HEARTBEAT)
+        c = read(ob.CONSUMER_HEARTBEAT, 1)
+        node, ms = (c >> 16) & 0x7F, c & 0xFFFF
+        self.consumer = (node, ms / 1000.0) if node and ms else None
+
+    # --- NMT -----------------------------------------------------------------------------------------
+
+    def boot(self, send: Callable[[int, bytes], None]) -> None:
+        """Boot-up message, then Pre-operational."""
+        self.nmt = NMT_INITIALISING
+        send(0x700 + self.id, b"\x00")
+        self.nmt = NMT_PRE_OPERATIONAL
+
+    def nmt_command(self, cmd: int, send: Callable[[int, bytes], None]) -> bool:
+        if cmd == NMT_START:
+            self.nmt = NMT_OPERATIONAL
+        elif cmd == NMT_STOP:
+            self.nmt = NMT_STOPPED
+        elif cmd == NMT_ENTER_PRE_OPERATIONAL:
+            self.nmt = NMT_PRE_OPERATIONAL
+        elif cmd == NMT_RESET_NODE:
+            self.local.data_store.clear()
+            self.axis.reset_application()
+            self.rpdo_data = None
+            self.rebuild()
+            self.boot(send)
+        elif cmd == NMT_RESET_COMMUNICATION:
+            for index in [i for i in self.local.data_store if i < 0x2000]:
+                del self.local.data_store[index]
+            self.rpdo_data = None
+            self.rebuild()
+            self.boot(send)
+        else:
+            return False
+        return True
+
+
+@dataclass(slots=True)
+class Counters:
+    frames_in: int = 0
+    frames_out: int = 0
+    malformed: int = 0
+    send_errors: int = 0
+    syncs: int = 0
+    sync_ns_total: int = 0
+    sync_ns_max: int = 0
+    last_malformed: str = ""
+
+
+class _Network(canopen.Network):
+    """canopen's Network whose send_message counts frames and never raises into the SDO server."""
+
+    def __init__(self, bus: can.BusABC, owner: DriveBus) -> None:
+        super().__init__(bus)
+        self._owner = owner
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        self._owner.send(can_id, bytes(data))
+
+
+class DriveBus:
+    """The three drives on one python-can bus: receive loop, SYNC handling, heartbeats, EMCY."""
+
+    def __init__(self, bus: can.BusABC, axes: Sequence[DriveAxis]) -> None:
+        self.bus = bus
+        self.counters = Counters()
+        self.network = _Network(bus, self)       # the SDO servers answer through it (no Notifier: see handle)
+        self.slaves = [DriveSlave(a, self.network) for a in axes]
+        self.by_id = {s.id: s for s in self.slaves}
+        self._rpdo_ids: dict[int, DriveSlave] = {}
+        self._heartbeat_ids: dict[int, list[DriveSlave]] = {}
+        self.stop_event = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._hb_wake = threading.Event()
+        self.rail = next((a for a in axes if a.axis == "rail"), None)
+        self.seat = next((a for a in axes if a.axis == "seat"), None)
+        self.extra_frames: list[can.Message] = []
+        self._dispatch()
+
+    # --- sending ---------------------------------------------------------------------------------------
+
+    def send(self, can_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        except (can.CanError, OSError) as exc:
+            self.counters.send_errors += 1
+            if self.counters.send_errors == 1:
+                log.warning("CAN send failed (counted): %s", exc)
+            return
+        self.counters.frames_out += 1
+
+    def send_message(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError):
+            self.counters.send_errors += 1
+            return
+        self.counters.frames_out += 1
+
+    # --- lifetime --------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        for s in self.slaves:
+            s.boot(self.send)
+        self._threads = [threading.Thread(target=self._receive_loop, name="drives-rx", daemon=True),
+                         threading.Thread(target=self._heartbeat_loop, name="drives-hb", daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        self._hb_wake.set()
+        for t in self._threads:
+            t.join(5.0)
+
+    # --- receiving -------------------------------------------------------------------------------------
+
+    def _receive_loop(self) -> None:
+        while not self.stop_event.is_set():
+            try:
+                msg = self.bus.recv(0.1)
+            except (can.CanError, OSError, ValueError) as exc:
+                self.malformed(f"undecodable frame: {exc}")
+                continue
+            if msg is not None:
+                self.handle(msg)
+
+    def malformed(self, reason: str) -> None:
+        self.counters.malformed += 1
+        if self.counters.malformed == 1 or self.counters.last_malformed != reason:
+            log.info("malformed frame (counted): %s", reason)
+        self.counters.last_malformed = reason
+
+    def _dispatch(self) -> None:
+        self._rpdo_ids = {s.rpdo.layout.can_id: s for s in self.slaves if s.rpdo is not None}
+        hb: dict[int, list[DriveSlave]] = {}
+        for s in self.slaves:
+            if s.consumer is not None:
+                hb.setdefault(0x700 + s.consumer[0], []).append(s)
+        self._heartbeat_ids = hb
+
+    def handle(self, msg: can.Message) -> None:
+        """Process one received frame (the receive thread; also callable directly in tests)."""
+        self.counters.frames_in += 1
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return
+        cid = msg.arbitration_id
+        data = bytes(msg.data)
+        try:
+            if cid == SYNC_ID:
+                if len(data) > 1:
+                    self.malformed(f"SYNC with {len(data)} bytes")
+                    return
+                self.on_sync()
+                return
+            slave = self._rpdo_ids.get(cid)
+            if slave is not None:
+                if slave.nmt == NMT_OPERATIONAL:
+                    if slave.rpdo is None or len(data) < slave.rpdo.layout.size:
+                        self.malformed(f"RPDO 0x{cid:03X} with {len(data)} bytes")
+                    else:
+                        slave.rpdo_data = data
+                return
+            if cid == 0:
+                self._nmt(data)
+                return
+            if 0x600 < cid <= 0x67F:
+                s = self.by_id.get(cid - 0x600)
+                if s is None:
+                    return
+                if len(data) != 8:
+                    self.malformed(f"SDO request 0x{cid:03X} with {len(data)} bytes")
+                    return
+                if s.nmt in (NMT_PRE_OPERATIONAL, NMT_OPERATIONAL):
+                    s.local.sdo.on_request(cid, bytearray(data), msg.timestamp)  # type: ignore[no-untyped-call]
+                    if s.axis.emcy:              # e.g. the "error reset" of a fault reset written by SDO
+                        self._flush_emcy(s)
+                    if s.dirty:
+                        s.rebuild()
+                        self._dispatch()
+                return
+            waiting = self._heartbeat_ids.get(cid)
+            if waiting is not None:
+                if len(data) != 1:
+                    self.malformed(f"heartbeat 0x{cid:03X} with {len(data)} bytes")
+                    return
+                now = time.monotonic()
+                for s in waiting:
+                    s.last_heartbeat[cid - 0x700] = now
+        except Exception as exc:  # a frame must never stop the drives
+            self.malformed(f"frame 0x{cid:03X} failed: {type(exc).__name__}: {exc}")
+
+    def _nmt(self, data: bytes) -> None:
+        if len(data) != 2:
+            self.malformed(f"NMT command with {len(data)} bytes")
+            return
+        cmd, node = data[0], data[1]
+        for s in self.slaves:
+            if node in (0, s.id) and not s.nmt_command(cmd, self.send):
+                self.malformed(f"unknown NMT command 0x{cmd:02X}")
+                return
+        self._dispatch()
+        self._hb_wake.set()
+
+    # --- SYNC --------------------------------------------------------------------------------------------
+
+    def on_sync(self) -> None:
+        """Apply the RPDOs received, step every axis by one cycle, send EMCY and the TPDOs."""
+        t0 = time.perf_counter_ns()
+        c = self.counters
+        c.syncs += 1
+        rail_accel = self.rail.state.acceleration if self.rail is not None else 0.0
+        for s in self.slaves:
+            data = s.rpdo_data
+            if data is not None and s.rpdo is not None:
+                s.rpdo_data = None
+                values = s.rpdo.packer.unpack_from(data)
+                ax = s.axis
+                for (index, sub), v in zip(s.rpdo.keys, values, strict=True):
+                    try:
+                        ax.write(index, sub, v)
+                    except ValueError:
+                        self.malformed(f"RPDO value 0x{index:04X} = {v} refused")
+            if s.consumer is not None:
+                node, timeout = s.consumer
+                last = s.last_heartbeat.get(node)
+                if last is not None and time.monotonic() - last > timeout:
+                    s.last_heartbeat.pop(node)
+                    s.axis.fault(ob.EMCY_HEARTBEAT, bytes([node, 0, 0, 0, 0]))
+        for s in self.slaves:
+            ax = s.axis
+            ax.sync(rail_accel if ax is self.seat else 0.0)
+            if ax.emcy:
+                self._flush_emcy(s)
+        send = self.send
+        for s in self.slaves:
+            if s.nmt != NMT_OPERATIONAL:
+                continue
+            value = s.value
+            for p in s.tpdos:
+                tt = p.layout.transmission_type
+                if 1 <= tt <= 240 and c.syncs % tt == 0:
+                    send(p.layout.can_id, p.packer.pack(*[value(i, k) for i, k in p.keys]))
+        dt = time.perf_counter_ns() - t0
+        c.sync_ns_total += dt
+        if dt > c.sync_ns_max:
+            c.sync_ns_max = dt
+
+    def _flush_emcy(self, s: DriveSlave) -> None:
+        records = s.axis.pop_emcy()
+        if s.nmt == NMT_STOPPED:
+            return
+        cob = s.value(ob.COB_ID_EMCY)
+        if cob & ob.PDO_DISABLED:
+            return
+        for r in records:
+            self.send(cob & 0x7FF, struct.pack("<HB5s", r.code, r.register, r.data))
+
+    # --- heartbeat producer -------------------------------------------------------------------------------
+
+    def _heartbeat_loop(self) -> None:
+        nxt: dict[int, float] = {}
+        while not self.stop_event.is_set():
+            now = time.monotonic()
+            wait = 0.5
+            for s in self.slaves:
+                ms = s.heartbeat_ms
+                if ms <= 0 or s.nmt == NMT_INITIALISING:
+                    nxt.pop(s.id, None)
+                    continue
+                due = nxt.get(s.id)
+                if due is None:
+                    due = nxt[s.id] = now + ms / 1000.0
+                if now >= due:
+                    self.send(0x700 + s.id, bytes([s.nmt]))
+                    due = nxt[s.id] = max(due + ms / 1000.0, now)   # absolute deadlines, no burst after a stall
+                wait = min(wait, due - now)
+            if self._hb_wake.wait(max(wait, 0.0)):
+                self._hb_wake.clear()
+
+    # --- status ---------------------------------------------------------------------------------------
+
+    def status(self) -> dict[str, float | int | str | bool]:
+        c = self.counters
+        out: dict[str, float | int | str | bool] = {
+            "syncs": c.syncs, "frames_in": c.frames_in, "frames_out": c.frames_out, "malformed": c.malformed,
+            "send_errors": c.send_errors, "last_malformed": c.last_malformed,
+            "sync_us_mean": round(c.sync_ns_total / c.syncs / 1000.0, 1) if c.syncs else 0.0,
+            "sync_us_max": round(c.sync_ns_max / 1000.0, 1),
+        }
+        for s in self.slaves:
+            a = s.axis
+            out[f"{a.axis}_state"] = a.state_name
+            out[f"{a.axis}_nmt"] = NMT_NAMES.get(s.nmt, str(s.nmt))
+            out[f"{a.axis}_statusword"] = a.statusword
+            out[f"{a.axis}_error_code"] = a.error_code
+            out[f"{a.axis}_faults"] = sum(a.faults.values())
+            out[f"{a.axis}_end_stop_hits"] = a.end_stop_hits
+            out[f"{a.axis}_position"] = a.state.position
+            out[f"{a.axis}_refused"] = a.machine.refused
+        return out
+
+
+# --- cabin acquisition board ----------------------------------------------------------------------------
+
+TRACE_COLUMNS = ("t", "throttle", "brake", "clutch", "gear", "buttons")
+
+
+@dataclass(frozen=True, slots=True)
+class CabinSample:
+    throttle: float = 0.0
+    brake: float = 0.0
+    clutch: float = 0.0
+    gear: int = 0
+    buttons: int = 0
+    hand_torque: float | None = None   # [N·m] on the wheel (trace only)
+
+
+def load_cabin_trace(path: str | Path) -> list[tuple[float, CabinSample]]:
+    """Rows of a cabin trace CSV (t, throttle, brake, clutch, gear, buttons[, hand_torque]), t non-decreasing."""
+    cols, rows = read_csv(path)
+    missing = [c for c in TRACE_COLUMNS if c not in cols]
+    if missing:
+        raise UsageError(f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(TRACE_COLUMNS)})")
+    out: list[tuple[float, CabinSample]] = []
+    last_t = -math.inf
+    for n, row in enumerate(rows, start=2):
+        try:
+            t = float(row["t"])
+            vals = [float(row[c]) for c in ("throttle", "brake", "clutch")]
+            gear, buttons = int(row["gear"]), int(row["buttons"])
+            hand = float(row["hand_torque"]) if row.get("hand_torque") not in (None, "") else None
+        except (TypeError, ValueError):
+            raise UsageError(f"{path}:{n}: not a number") from None
+        if not all(math.isfinite(v) for v in (t, *vals, hand if hand is not None else 0.0)):
+            raise UsageError(f"{path}:{n}: non-finite value")
+        if t < last_t:
+            raise UsageError(f"{path}:{n}: t goes backwards")
+        if not -1 <= gear <= 8 or not 0 <= buttons <= 0xF:
+            raise UsageError(f"{path}:{n}: gear must be -1..8 and buttons 0..15")
+        last_t = t
+        out.append((t, CabinSample(vals[0], vals[1], vals[2], gear, buttons, hand)))
+    if not out:
+        raise UsageError(f"{path}: no rows")
+    return out
+
+
+class TraceSource:
+    """Sample-and-hold replay of a cabin trace (the last row held after the end)."""
+
+    def __init__(self, rows: list[tuple[float, CabinSample]]) -> None:
+        self.rows = rows
+        self.i = 0
+
+    def __call__(self, t: float) -> CabinSample | None:
+        rows = self.rows
+        while self.i + 1 < len(rows) and rows[self.i + 1][0] <= t:
+            self.i += 1
+        return rows[self.i][1] if rows[self.i][0] <= t else None
+
+
+class CabinBoard:
+    """Sends the cabin frames at 100 Hz (buttons at 10 Hz and on change) from a source ``sample(t)``."""
+
+    def __init__(self, drives: DriveBus, source: Callable[[float], CabinSample | None],
+                 wheel: DriveAxis | None, rate_hz: float = 100.0) -> None:
+        from services.gateway_can import cabin
+
+        self.cabin = cabin
+        self.db = cabin.load_dbc()
+        self.drives = drives
+        self.source = source
+        self.wheel = wheel
+        self.loop = RateLoop(rate_hz)
+        self.sent = 0
+        self._buttons: int | None = None
+        self._thread = threading.Thread(target=self._run, name="drives-cabin", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self) -> None:
+        self._thread.join(5.0)
+
+    def _run(self) -> None:
+        stop = self.drives.stop_event
+        self.loop.run(self._tick, stop)
+
+    def _tick(self, k: int) -> None:
+        s = self.source(k / self.loop.rate_hz)
+        if s is None:
+            return
+        if s.hand_torque is not None and self.wheel is not None:
+            self.wheel.hand_torque = s.hand_torque      # one float: atomic for the SYNC thread
+        frames = self.cabin.encode_frames(s.throttle, s.brake, s.clutch, s.gear, s.buttons, k, db=self.db)
+        pedals, lever, buttons = frames
+        self.drives.send_message(pedals)
+        self.drives.send_message(lever)
+        if k % 10 == 0 or s.buttons != self._buttons:
+            self.drives.send_message(buttons)
+            self._buttons = s.buttons
+        self.sent += 1
+
+
+# --- CLI ------------------------------------------------------------------------------------------------
+
+
+def parser(prog: str = "minisim-drives") -> Parser:
+    p = Parser(prog=prog, description="Emulated CANopen CiA 402 drives (rail 1, seat 2, wheel 3) on a CAN bus, "
+               "SYNC-driven, built from the platform's plant models; also the cabin board's frames.")
+    canbus.add_can_arguments(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (0)")
+    p.add_argument("--platform", default=None, metavar="TOML",
+                   help="plant parameters ([rail], [seat], [wheel]; default config/platform.toml if present)")
+    p.add_argument("--eds-dir", default=None, metavar="DIR", help="folder with rail.eds, seat.eds, wheel.eds "
+                   "(default config/drives)")
+    p.add_argument("--axes", default="rail,seat,wheel", metavar="A,B", help="axes to emulate (rail,seat,wheel)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--cabin-trace", default=None, metavar="CSV",
+                     help="driver inputs to send as cabin frames: t, throttle, brake, clutch, gear, buttons"
+                          "[, hand_torque]")
+    src.add_argument("--cabin-key", action="store_true",
+                     help="send the cabin frames from the cabin's driver/input on Zenoh")
+    p.add_argument("--no-zenoh", action="store_true", help="CAN only: no liveliness or status on Zenoh")
+    p.add_argument("--verbose", "-v", action="store_true")
+    add_bus_arguments(p)
+    return p
+
+
+def build_axes(args: argparse.Namespace) -> list[DriveAxis]:
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    names = [a.strip() for a in args.axes.split(",") if a.strip()]
+    bad = [a for a in names if a not in ob.AXES]
+    if bad or not names or len(set(names)) != len(names):
+        raise UsageError(f"--axes: expected distinct names among {', '.join(ob.AXES)}, got {args.axes!r}")
+    if args.platform is None and not (CONFIG_DIR / "platform.toml").is_file():
+        params: tuple[Any, ...] = (plant.RailParams(), plant.SeatParams(), plant.WheelParams())
+    else:
+        params = plant.load_platform(args.platform)
+    by_axis = dict(zip(ob.AXES, params, strict=True))
+    eds_dir = Path(args.eds_dir) if args.eds_dir else None
+    if eds_dir is not None and not eds_dir.is_dir():
+        raise UsageError(f"--eds-dir {eds_dir}: not a directory")
+    axes = []
+    for name in names:
+        try:
+            od = ob.load_od(name, eds_dir)
+        except FileNotFoundError:
+            raise UsageError(f"EDS file not found: {ob.eds_path(name, eds_dir)}") from None
+        except Exception as exc:
+            raise UsageError(f"{ob.eds_path(name, eds_dir)}: cannot load: {exc}") from None
+        axes.append(DriveAxis(name, by_axis[name], od, seed=args.seed))
+    return axes
+
+
+def run(args: argparse.Namespace, node: Any, stop: threading.Event) -> int:
+    """Run the drives until ``stop`` is set; ``node`` is the Zenoh Node (or None with --no-zenoh)."""
+    if not args.verbose:   # canopen logs every SDO transfer at INFO
+        logging.getLogger("canopen").setLevel(logging.WARNING)
+    axes = build_axes(args)
+    trace = load_cabin_trace(args.cabin_trace) if args.cabin_trace else None
+    try:
+        opts = canbus.can_options(args)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        bus = canbus.open_bus(opts)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise UsageError(f"cannot open CAN bus {opts.interface} {opts.channel}: {exc}") from None
+    drives = DriveBus(bus, axes)
+    board: CabinBoard | None = None
+    wheel = next((a for a in axes if a.axis == "wheel"), None)
+    try:
+        if trace is not None:
+            board = CabinBoard(drives, TraceSource(trace), wheel)
+        elif args.cabin_key:
+            if node is None:
+                raise UsageError("--cabin-key needs Zenoh (drop --no-zenoh)")
+            from services.common.messages import DriverInput
+
+            box = node.latest(node.keys.driver_input, DriverInput)
+
+            def from_zenoh(t: float) -> CabinSample | None:
+                m = box.get()
+                if m is None or m.source == "cabin":
+                    return None
+                return CabinSample(m.throttle, m.brake, m.clutch, m.gear, m.buttons)
+
+            board = CabinBoard(drives, from_zenoh, wheel)
+        if node is not None:
+            node.status_extra = drives.status
+        drives.start()
+        if board is not None:
+            board.start()
+        log.info("drives up on %s %s port %d: %s", opts.interface, opts.channel, opts.port,
+                 ", ".join(f"{a.axis}={a.node_id}" for a in axes))
+        if node is not None:
+            node.ready()
+        stop.wait()
+        return 0
+    finally:
+        drives.stop()
+        if board is not None:
+            board.join()
+        bus.shutdown()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    prog = "minisim-drives"
+    args = parse(parser(prog), argv)
+    if args.no_zenoh:
+        def body() -> int:
+            setup_logging(args.verbose)
+            stop = threading.Event()
+            stop_on_signals(stop)
+            return run(args, None, stop)
+
+        return run_cli(prog, body)
+    return run_service(prog, "drives", parser(prog), argv, lambda a, node: run(a, node, node.stop_event))
+
+
+__all__ = ["CabinBoard", "CabinSample", "DriveBus", "DriveSlave", "load_cabin_trace", "main",
+           "parser", "run"]
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,691 @@
+"""The CANopen master of the gateway (no Zenoh): boot-up, PDO configuration, CiA 402 supervision, SYNC cycle.
+
+Built on the ``canopen`` package over a python-can bus (:func:`services.gateway_can.canbus.open_bus`): one
+``canopen.Network`` on the bus and one ``RemoteNode`` per axis from ``config/drives/<axis>.eds`` (node ids 1 rail,
+2 seat, 3 wheel).
+
+Boot-up of one node (:meth:`Master.configure`, CiA 301 §7.3 "network management" and §7.5.2 "PDO"):
+
+1. wait for its boot-up message or a heartbeat (``--boot-timeout``; silence → :class:`MasterError`);
+2. NMT "enter pre-operational" (PDO configuration is a pre-operational job), SDO uploads of the device type
+   0x1000 (must be CiA 402, 0x0192 in the low 16 bits) and the identity 0x1018;
+3. the scale objects 0x608F/0x6091/0x6092/0x6075/0x6076 by SDO → :class:`objects.AxisScale`;
+4. the PDO mapping of the contract by SDO, each PDO disabled while it is re-mapped (CiA 301 §7.5.2.35/36: set
+   COB-ID bit 31, sub-index 0 of the mapping to 0, the entries, sub-index 0 to the count, then the COB-ID with bit
+   31 cleared), transmission type 1 (synchronous, every SYNC); read back and checked;
+5. modes of operation 0x6060 (8 CSP rail/seat, 10 CST wheel), checked in 0x6061; producer heartbeat 0x1017;
+6. NMT start (operational).
+
+The CiA 402 enable sequence runs in the cyclic path, by the controlword in the RPDO, with the statusword from the
+TPDO checked at each step (:class:`DriveControl`): shutdown 0x06 → Ready to switch on, switch on 0x07 → Switched
+on, enable operation 0x0F → Operation enabled; a step that does not reach its state within ``step_timeout`` is a
+refusal = fault. Fault reset is the rising edge of controlword bit 7 (0x80), then the sequence again.
+
+Cyclic path (:meth:`Master.cycle`, 1 kHz): one RPDO per active axis (controlword + target position in increments,
+or target torque in ‰ of the rated torque) then the SYNC (COB-ID 0x80, no data). The drives apply the RPDO at
+that SYNC and answer with TPDO1 (statusword, position, torque) and TPDO2 (velocity), decoded into the latest
+:class:`Feedback` per axis, tagged with the number of the SYNC they answer (the SYNC count when received).
+
+One thread, no ``can.Notifier``: the cyclic thread drains the bus at the start of each cycle (:meth:`Master.poll`)
+and hands the frames to canopen (SDO responses, heartbeats, EMCY) and to the TPDO decoders. Measured first with
+canopen's Notifier thread: on udp_multicast every frame we send comes back to our own socket, so each
+``bus.send`` woke the receive thread, which took the GIL from the cyclic thread — about 100 µs per send and a
+cycle body of 450–950 µs at 1 kHz on 2 CPUs, with hundreds of missed SYNCs; draining in the cyclic thread costs
+a few µs per frame and leaves no thread to hand the GIL to. Heartbeats are time-stamped when drained, i.e. after
+any stall of the gateway itself, so its own stalls are never mistaken for a silent node. SDO transfers (boot-up,
+in a worker thread) get their responses from the same poll, within one cycle.
+
+PDO frames are packed/unpacked with ``struct`` from the mapping this master wrote and sent with ``bus.send``;
+TPDOs are received with ``network.subscribe`` on their COB-IDs. canopen's generic PDO objects (``node.rpdo[1]
+['Controlword'].raw = …; node.rpdo[1].transmit()``, and ``node.tpdo`` decoding per variable) do the same work
+through per-variable objects and locks; :func:`pdo_costs` measures both (``make bench``): the struct path is
+about an order of magnitude cheaper per frame, which matters at 1 kHz × 3 axes on a 2-CPU machine.
+
+Heartbeat consumer: each heartbeat is time-stamped (monotonic, on arrival); a node silent for longer than
+``heartbeat_factor`` × its producer period is a fault, and so is a boot-up message from a node that was running
+(it has reset). EMCY consumer: ``node.emcy.add_callback`` → a fault with the code's text (code 0x0000 "error reset"
+is not one).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, NamedTuple
+
+import can
+import canopen
+import msgpack  # type: ignore[import-untyped]
+from can.interfaces.udp_multicast import UdpMulticastBus
+from canopen.emcy import EmcyError
+
+from services.gateway_can import objects as ob
+from services.gateway_can.cia402 import State, state_of_statusword
+
+SYNC_COB_ID = 0x80
+_NO_VELOCITY = -(1 << 40)
+NMT_BOOTUP = 0
+
+CW_DISABLE_VOLTAGE = 0x00
+CW_QUICK_STOP = 0x02          # quick stop: bit 2 = 0, bit 1 = 1 (IEC 61800-7-201 controlword table)
+CW_SHUTDOWN = 0x06
+CW_SWITCH_ON = 0x07
+CW_ENABLE_OPERATION = 0x0F
+CW_FAULT_RESET = 0x80
+
+EMCY_TEXT: dict[int, str] = {
+    ob.EMCY_FOLLOWING_ERROR: "following error",
+    ob.EMCY_POSITION_LIMIT: "position limit / hard end stop",
+    ob.EMCY_OVER_CURRENT: "continuous over-current",
+    ob.EMCY_HEARTBEAT: "heartbeat consumer timeout",
+}
+
+
+class MasterError(RuntimeError):
+    """A node that cannot be brought up (no boot-up, SDO failure, wrong device, refused mode)."""
+
+
+def state_name(state: State | None) -> str:
+    """'operation_enabled', 'fault', … ('unknown' for a statusword pattern the profile does not define)."""
+    return state.name.lower() if state is not None else "unknown"
+
+
+def emcy_text(code: int, register: int = 0) -> str:
+    """``"EMCY 0x8611 following error (register 0x81)"``; canopen's generic description for other codes."""
+    desc = EMCY_TEXT.get(code) or EmcyError(code, register, b"", 0.0).get_desc() or "unknown"
+    return f"EMCY 0x{code:04X} {desc} (register 0x{register:02X})"
+
+
+# --- CiA 402 supervision of one drive (pure, cycle-driven) ------------------------------------------------
+
+
+class DriveControl:
+    """The controlword of one drive, cycle by cycle, from its goal and the statusword it reports.
+
+    Goals: ``'enabled'`` (run the enable sequence, then hold Operation enabled), ``'disabled'`` (shutdown 0x06:
+    power stage off, Ready to switch on), ``'quick_stop'`` (controlword 0x02: the drive stops on its quick stop ramp
+    and, with option code 2, ends in Switch on disabled). A fault state is left only by :meth:`reset` (the rising
+    edge of bit 7). ``fault`` holds the text of a refusal (a step that did not reach its state within
+    ``step_timeout`` s) or of a drive that reported the Fault state; empty when healthy.
+    """
+
+    NEXT: ClassVar[dict[State, int]] = {
+        State.SWITCH_ON_DISABLED: CW_SHUTDOWN,
+        State.READY_TO_SWITCH_ON: CW_SWITCH_ON,
+        State.SWITCHED_ON: CW_ENABLE_OPERATION,
+        State.OPERATION_ENABLED: CW_ENABLE_OPERATION,
+        State.QUICK_STOP_ACTIVE: CW_QUICK_STOP,        # option 2: ends in Switch on disabled, then again
+    }
+
+    def __init__(self, step_timeout: float = 0.5) -> None:
+        self.step_timeout = step_timeout
+        self.goal = "disabled"
+        self.controlword = CW_SHUTDOWN
+        self.state: State | None = None
+        self.fault = ""
+        self._reset = False
+        self._step_key: tuple[State | None, int] | None = None
+        self._step_t = 0.0
+
+    def set_goal(self, goal: str) -> None:
+        if goal not in ("enabled", "disabled", "quick_stop"):
+            raise ValueError(f"invalid drive goal {goal!r}")
+        self.goal = goal
+
+    def reset(self) -> None:
+        """Clear the fault text; a drive in Fault gets the bit 7 edge at the next cycles."""
+        self.fault = ""
+        self._reset = True
+        self._step_key = None
+
+    @property
+    def enabled(self) -> bool:
+        return self.state is State.OPERATION_ENABLED
+
+    def step(self, statusword: int | None, now: float) -> int:
+        """The controlword to send this cycle given the newest ``statusword`` (None: none yet)."""
+        s = state_of_statusword(statusword) if statusword is not None else None
+        self.state = s
+        if s in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            if self._reset and s is State.FAULT_REACTION_ACTIVE:
+                self.controlword = CW_DISABLE_VOLTAGE     # reset asked for: wait for the reaction to end in Fault
+                return self.controlword
+            if self._reset and s is State.FAULT:
+                # rising edge of bit 7: 0x00 for one cycle, then 0x80 until the drive leaves Fault
+                self.controlword = CW_FAULT_RESET if self.controlword == CW_DISABLE_VOLTAGE or \
+                    self.controlword == CW_FAULT_RESET else CW_DISABLE_VOLTAGE
+                return self.controlword
+            if not self.fault:
+                self.fault = f"drive in {state_name(s)}"
+            self.controlword = CW_DISABLE_VOLTAGE
+            return self.controlword
+        self._reset = False
+        if self.goal == "quick_stop":
+            self.controlword = CW_QUICK_STOP if s in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) \
+                else CW_DISABLE_VOLTAGE
+            return self.controlword
+        if self.goal == "disabled":
+            self.controlword = CW_SHUTDOWN if s is not State.QUICK_STOP_ACTIVE else CW_QUICK_STOP
+            return self.controlword
+        # goal 'enabled': one step of the sequence; time each step from when its command was first sent
+        cw = CW_DISABLE_VOLTAGE if s is None or s is State.NOT_READY_TO_SWITCH_ON else self.NEXT[s]
+        key = (s, cw)
+        if s is State.OPERATION_ENABLED:
+            self._step_key = None
+        elif key != self._step_key:
+            self._step_key, self._step_t = key, now
+        elif now - self._step_t > self.step_timeout and not self.fault:
+            self.fault = (f"enable refused: still {state_name(s)} {self.step_timeout:.2f} s after controlword "
+                          f"0x{cw:02X}")
+        self.controlword = cw
+        return cw
+
+
+# --- feedback ------------------------------------------------------------------------------------------
+
+
+class Feedback(NamedTuple):
+    """The newest TPDO data of one axis (SI units)."""
+
+    cycle: int
+    """SYNC number that TPDO1 answered (the SYNC count when it arrived)."""
+    statusword: int
+    position: float
+    torque: float
+    velocity: float
+    velocity_cycle: int
+    """SYNC number of TPDO2 (velocity)."""
+    raw_position: int
+    """Position actual value [increments]."""
+
+
+@dataclass
+class AxisLink:
+    """One drive as the master sees it."""
+
+    name: str
+    node_id: int
+    node: canopen.RemoteNode
+    mode: int
+    scale: ob.AxisScale = field(default_factory=ob.AxisScale)
+    rpdo: struct.Struct = field(default_factory=lambda: struct.Struct("<Hi"))
+    tpdo1: struct.Struct = field(default_factory=lambda: struct.Struct("<Hih"))
+    tpdo2: struct.Struct = field(default_factory=lambda: struct.Struct("<i"))
+    configured: bool = False
+    """Configured by SDO and started (NMT operational)."""
+    identity: tuple[int, int, int] = (0, 0, 0)
+    """0x1018 vendor id, product code, revision."""
+    heartbeat_t: float = -math.inf
+    """Monotonic time of the last heartbeat (or boot-up)."""
+    nmt_state: int = -1
+    booted: threading.Event = field(default_factory=threading.Event)
+    fault: str = ""
+    """Communication fault (heartbeat lost, EMCY, reboot, SDO failure); empty when healthy."""
+    needs_boot: bool = True
+    """Not configured since start or since communication was lost: a reset re-runs the boot-up."""
+    emcy_count: int = 0
+    tpdo_count: int = 0
+    malformed: int = 0
+    control: DriveControl = field(default_factory=DriveControl)
+    _tp1: tuple[int, int, int, int] | None = None
+    _tp2: tuple[int, int] | None = None
+    first_sync: int = 0
+    """The first SYNC the node answered after NMT start."""
+    samples: int = 0
+    """TPDO1 samples taken since then: the newest one answers SYNC first_sync + samples − 1."""
+    _pending: list[list[int]] = field(default_factory=list)
+    """TPDO samples not yet taken: [statusword, position, torque, velocity or _NO_VELOCITY] in increments/‰."""
+
+    @property
+    def feedback_sync(self) -> int:
+        """Number of the SYNC the newest sample taken answers (−1 before any)."""
+        return self.first_sync + self.samples - 1 if self.samples else -1
+
+    def take_samples(self) -> list[tuple[float, float | None, float]]:
+        """(position, velocity or None, torque) in SI of every TPDO1 received since the last call, oldest first.
+
+        The drives answer every SYNC with one TPDO1 (+ TPDO2), computed after one step of the cycle period, so
+        each sample is one period of drive time whenever it arrives (a late TPDO is still the next period)."""
+        if not self._pending:
+            return []
+        pend, self._pending = self._pending, []
+        self.samples += len(pend)
+        sc = self.scale
+        return [(sc.from_increments(p[1]), None if p[3] == _NO_VELOCITY else sc.from_increments(p[3]),
+                 sc.torque_from_permille(p[2])) for p in pend]
+
+    def feedback(self) -> Feedback | None:
+        tp1, tp2 = self._tp1, self._tp2   # one read each: the poll replaces the tuples whole
+        if tp1 is None:
+            return None
+        cycle, sw, pos, torque = tp1
+        vcycle, vel = tp2 if tp2 is not None else (-1, 0)
+        sc = self.scale
+        return Feedback(cycle, sw, sc.from_increments(pos), sc.torque_from_permille(torque),
+                        sc.from_increments(vel), vcycle, pos)
+
+
+@dataclass(frozen=True, slots=True)
+class MasterConfig:
+    axes: tuple[str, ...] = ob.AXES
+    node_ids: Mapping[str, int] = field(default_factory=lambda: dict(ob.NODE_IDS))
+    eds_dir: str | Path | None = None
+    heartbeat_ms: int = 10
+    """Producer heartbeat time written to 0x1017 of every drive [ms]."""
+    heartbeat_factor: float = 3.0
+    """A node silent for more than this many heartbeat periods is lost."""
+    sdo_timeout: float = 0.5
+    """SDO response timeout [s] (canopen's default 0.3 s is short for a loaded 2-CPU machine)."""
+    step_timeout: float = 0.5
+    """Time allowed for each step of the enable sequence [s]."""
+
+    @property
+    def heartbeat_timeout(self) -> float:
+        return self.heartbeat_factor * self.heartbeat_ms / 1000.0
+
+
+class Master:
+    """CANopen master of the three drives on ``bus`` (which it does not close: the caller opened it)."""
+
+    def __init__(self, bus: can.BusABC, cfg: MasterConfig | None = None,
+                 listeners: Sequence[can.Listener] = ()) -> None:
+        self.cfg = cfg or MasterConfig()
+        self.bus = bus
+        self.network = canopen.Network(bus)
+        self.sync_count = 0
+        self.tx_frames = 0
+        self.tx_bits = 0
+        self.rx_frames = 0
+        self.rx_bits = 0
+        self._lock = threading.Lock()
+        self._on_fault: Callable[[str, str], None] | None = None
+        self._sync_msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
+        self._sync_bits = _frame_bits(0)
+        self.links: dict[str, AxisLink] = {}
+        for name in self.cfg.axes:
+            nid = self.cfg.node_ids[name]
+            od = ob.load_od(name, self.cfg.eds_dir, nid)
+            node = canopen.RemoteNode(nid, od)
+            node.sdo.RESPONSE_TIMEOUT = self.cfg.sdo_timeout
+            self.network.add_node(node)
+            link = AxisLink(name=name, node_id=nid, node=node, mode=ob.AXIS_MODES[name],
+                            control=DriveControl(self.cfg.step_timeout))
+            self.links[name] = link
+            node.nmt.add_heartbeat_callback(self._heartbeat_cb(link))
+            node.emcy.add_callback(self._emcy_cb(link))
+            self.network.subscribe(ob.PDO_BASES[ob.TPDO1_COMM] + nid, self._tpdo1_cb(link))
+            self.network.subscribe(ob.PDO_BASES[ob.TPDO2_COMM] + nid, self._tpdo2_cb(link))
+        # no can.Notifier: the cyclic thread drains the bus itself (poll), see the module docstring
+        self.listeners: list[Any] = [*self.network.listeners, _Counter(self), *listeners]
+        self._extra = list(listeners)
+        self._own = _own_ids(self)
+        # udp_multicast: read the socket directly (no can.Message per frame; measured: 10 frames per cycle cost
+        # ~105 µs through bus.recv, ~35 µs this way). Any other bus goes through bus.recv.
+        mc = getattr(bus, "_multicast", None) if isinstance(bus, UdpMulticastBus) else None
+        self._sock: socket.socket | None = getattr(mc, "_socket", None)
+        self.malformed_rx = 0
+        self._poller: threading.Thread | None = None
+        self._poller_stop = threading.Event()
+
+    # --- callbacks (from poll: short, never raise) ---
+
+    def _heartbeat_cb(self, link: AxisLink) -> Callable[[int], None]:
+        def cb(state: int) -> None:
+            link.heartbeat_t = time.monotonic()
+            if state == NMT_BOOTUP and link.configured:
+                self._fault(link, "node rebooted (boot-up message while running)")
+                link.configured = False
+                link.needs_boot = True
+            link.nmt_state = state
+            link.booted.set()
+        return cb
+
+    def _emcy_cb(self, link: AxisLink) -> Callable[[EmcyError], None]:
+        def cb(err: EmcyError) -> None:
+            if err.code == ob.EMCY_NO_ERROR:
+                return
+            link.emcy_count += 1
+            self._fault(link, emcy_text(err.code, err.register))
+        return cb
+
+    def _tpdo1_cb(self, link: AxisLink) -> Callable[[int, bytearray, float], None]:
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            try:
+                sw, pos, torque = link.tpdo1.unpack(data)
+            except struct.error:
+                link.malformed += 1
+                return
+            link._tp1 = (self.sync_count, sw, pos, torque)
+            if len(link._pending) < 1000:
+                link._pending.append([sw, pos, torque, _NO_VELOCITY])
+            link.tpdo_count += 1
+        return cb
+
+    def _tpdo2_cb(self, link: AxisLink) -> Callable[[int, bytearray, float], None]:
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            try:
+                (vel,) = link.tpdo2.unpack(data)
+            except struct.error:
+                link.malformed += 1
+                return
+            link._tp2 = (self.sync_count, vel)
+            if link._pending and link._pending[-1][3] == _NO_VELOCITY:
+                link._pending[-1][3] = vel     # TPDO2 follows the TPDO1 of the same SYNC
+        return cb
+
+    def _fault(self, link: AxisLink, text: str) -> None:
+        if not link.fault:
+            link.fault = text
+            if self._on_fault is not None:
+                self._on_fault(link.name, text)
+
+    def on_fault(self, cb: Callable[[str, str], None] | None) -> None:
+        """Call ``cb(axis, text)`` (from whichever thread detects it) when an axis gets a communication fault."""
+        self._on_fault = cb
+
+    # --- boot-up ---
+
+    def wait_boot(self, name: str, timeout: float) -> bool:
+        """Wait for a boot-up message or a heartbeat of ``name`` (True when one arrived within ``timeout``)."""
+        return self.links[name].booted.wait(timeout)
+
+    def configure(self, name: str, boot_timeout: float = 5.0) -> None:
+        """Boot-up steps 1–6 of the module docstring for one axis; :class:`MasterError` with the reason."""
+        link = self.links[name]
+        link.configured = False
+        link.needs_boot = True
+        link._tp1 = link._tp2 = None
+        link._pending = []
+        link.booted.clear()                    # a heartbeat from now on: the node is there
+        if not self.wait_boot(name, boot_timeout):
+            raise MasterError(f"{name} (node {link.node_id}): no boot-up or heartbeat within {boot_timeout:g} s")
+        node = link.node
+        try:
+            node.nmt.send_command(0x80)        # enter pre-operational
+            dtype = int(node.sdo[ob.DEVICE_TYPE].raw)
+            if dtype & 0xFFFF != ob.DEVICE_TYPE_VALUE & 0xFFFF:
+                raise MasterError(f"{name} (node {link.node_id}): device type 0x{dtype:08X} is not a CiA 402 drive")
+            link.identity = (int(node.sdo[ob.IDENTITY][1].raw), int(node.sdo[ob.IDENTITY][2].raw),
+                             int(node.sdo[ob.IDENTITY][3].raw))
+            link.scale = ob.AxisScale.from_reader(ob.sdo_reader(node))
+            od = node.object_dictionary
+            rpdo_map = ob.default_rpdo1(name)
+            link.rpdo = struct.Struct(self._map_pdo(node, ob.RPDO1_COMM, ob.RPDO1_MAP, rpdo_map))
+            link.tpdo1 = struct.Struct(self._map_pdo(node, ob.TPDO1_COMM, ob.TPDO1_MAP, ob.TPDO1_DEFAULT))
+            link.tpdo2 = struct.Struct(self._map_pdo(node, ob.TPDO2_COMM, ob.TPDO2_MAP, ob.TPDO2_DEFAULT))
+            read = ob.sdo_reader(node)
+            for comm, mapi, entries in ((ob.RPDO1_COMM, ob.RPDO1_MAP, rpdo_map),
+                                        (ob.TPDO1_COMM, ob.TPDO1_MAP, ob.TPDO1_DEFAULT),
+                                        (ob.TPDO2_COMM, ob.TPDO2_MAP, ob.TPDO2_DEFAULT)):
+                lay = ob.pdo_layout(od, comm, mapi, read)
+                if lay.entries != entries or not lay.valid or lay.transmission_type != 1:
+                    raise MasterError(f"{name}: PDO 0x{mapi:04X} reads back as {lay} after mapping")
+            node.sdo[ob.MODES_OF_OPERATION].raw = link.mode
+            shown = int(node.sdo[ob.MODES_DISPLAY].raw)
+            if shown != link.mode:
+                raise MasterError(f"{name}: mode of operation {link.mode} refused (0x6061 shows {shown})")
+            node.sdo[ob.PRODUCER_HEARTBEAT].raw = self.cfg.heartbeat_ms
+        except MasterError:
+            raise
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError, ob.PdoMappingError, can.CanError) as exc:
+            raise MasterError(f"{name} (node {link.node_id}): SDO failure: {exc}") from None
+        link.heartbeat_t = time.monotonic()
+        link.fault = ""
+        link.control = DriveControl(self.cfg.step_timeout)
+        with self._lock:                       # no SYNC in between: the next one is the first it answers
+            node.nmt.send_command(0x01)        # start remote node (operational)
+            link.first_sync = self.sync_count + 1
+            link.samples = 0
+        link.needs_boot = False
+        link.configured = True
+
+    @staticmethod
+    def _map_pdo(node: canopen.RemoteNode, comm: int, mapi: int, entries: Sequence[ob.Mapped]) -> str:
+        """Write one PDO's mapping by SDO (CiA 301 §7.5.2.35/36 procedure); returns its struct format."""
+        fmt = ob.check_mapping(node.object_dictionary, tuple(entries))
+        cob = ob.PDO_BASES[comm] + int(node.id or 0)
+        sdo = node.sdo
+        sdo[comm][1].raw = cob | ob.PDO_DISABLED       # 1. disable the PDO
+        sdo[mapi][0].raw = 0                           # 2. disable the mapping
+        for k, m in enumerate(entries, start=1):       # 3. the entries
+            sdo[mapi][k].raw = ob.mapping_value(m)
+        sdo[mapi][0].raw = len(entries)                # 4. enable the mapping
+        sdo[comm][2].raw = 1                           # synchronous, every SYNC
+        sdo[comm][1].raw = cob                         # 5. enable the PDO
+        return fmt
+
+    def read_mapping(self, name: str) -> dict[int, ob.PdoLayout]:
+        """The three PDOs of ``name`` read back by SDO (for tests and diagnostics)."""
+        node = self.links[name].node
+        read = ob.sdo_reader(node)
+        od = node.object_dictionary
+        return {mapi: ob.pdo_layout(od, comm, mapi, read) for comm, mapi in
+                ((ob.RPDO1_COMM, ob.RPDO1_MAP), (ob.TPDO1_COMM, ob.TPDO1_MAP), (ob.TPDO2_COMM, ob.TPDO2_MAP))}
+
+    # --- receiving ---
+
+    def poll(self, max_frames: int = 10_000) -> int:
+        """Hand every frame waiting on the bus to canopen and the listeners (without blocking); returns how many.
+
+        Called at the start of every cycle by the cyclic thread (no receive thread: see the module docstring).
+        """
+        if self._sock is not None:
+            return self._poll_udp(self._sock, max_frames)
+        n = 0
+        bus = self.bus
+        listeners = self.listeners
+        while n < max_frames:
+            try:
+                msg = bus.recv(0.0)
+            except (can.CanError, OSError, ValueError):
+                self.malformed_rx += 1      # an undecodable datagram: counted, never stops the gateway
+                continue
+            if msg is None:
+                break
+            n += 1
+            for lst in listeners:
+                try:
+                    lst.on_message_received(msg)
+                except Exception:           # a callback must not stop the cycle
+                    self.malformed_rx += 1
+        return n
+
+    def _poll_udp(self, sock: socket.socket, max_frames: int) -> int:
+        """:meth:`poll` for python-can's udp_multicast: its datagrams are msgpack'd frames (python-can's
+        ``udp_multicast.utils.pack_message``), decoded here without building a can.Message, except for frames no
+        canopen subscriber takes (those go to the extra listeners, e.g. the cabin decoder)."""
+        n = 0
+        now = time.time()
+        subs = self.network.subscribers
+        own = self._own
+        extra = self._extra
+        while n < max_frames:
+            try:
+                raw = sock.recv(4096, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                break
+            except OSError:
+                self.malformed_rx += 1
+                break
+            n += 1
+            try:
+                d = msgpack.unpackb(raw, raw=False)
+                cid = int(d["arbitration_id"])
+                data = bytearray(d["data"])
+            except Exception:
+                self.malformed_rx += 1
+                continue
+            if cid in own or d.get("is_fd"):
+                continue
+            self.rx_frames += 1
+            self.rx_bits += _frame_bits(min(len(data), 8))
+            plain = not (d.get("is_extended_id") or d.get("is_remote_frame") or d.get("is_error_frame"))
+            cbs = subs.get(cid) if plain else None
+            try:
+                if cbs:
+                    for cb in cbs:
+                        cb(cid, data, now)
+                elif extra:
+                    msg = can.Message(timestamp=now, arbitration_id=cid, data=bytes(data), dlc=len(data),
+                                      is_extended_id=bool(d.get("is_extended_id")),
+                                      is_remote_frame=bool(d.get("is_remote_frame")),
+                                      is_error_frame=bool(d.get("is_error_frame")), check=False)
+                    for lst in extra:
+                        lst.on_message_received(msg)
+            except Exception:               # a callback must not stop the cycle
+                self.malformed_rx += 1
+        return n
+
+    def start_poller(self, period: float = 0.0005) -> None:
+        """Poll from a thread of its own (for use without a cyclic loop: boot-up before it, tests)."""
+        if self._poller is not None:
+            return
+        self._poller_stop.clear()
+
+        def run() -> None:
+            while not self._poller_stop.wait(period):
+                self.poll()
+
+        self._poller = threading.Thread(target=run, name="canopen-poll", daemon=True)
+        self._poller.start()
+
+    def stop_poller(self) -> None:
+        if self._poller is not None:
+            self._poller_stop.set()
+            self._poller.join(2.0)
+            self._poller = None
+
+    # --- cyclic path ---
+
+    def cycle(self, commands: Mapping[str, tuple[int, float]]) -> int:
+        """Send the RPDO of every axis in ``commands`` (controlword, target in SI: m/rad or N·m for CST), then
+        SYNC; returns the number of this SYNC. Axes not configured are skipped."""
+        bits = 0
+        n = 0
+        with self._lock:
+            for name, (cw, target) in commands.items():
+                link = self.links[name]
+                if not link.configured:
+                    continue
+                sc = link.scale
+                raw = sc.torque_to_permille(target) if link.mode == ob.MODE_CST else _sat32(sc.to_increments(target))
+                data = link.rpdo.pack(cw & 0xFFFF, raw)
+                self.bus.send(can.Message(arbitration_id=ob.PDO_BASES[ob.RPDO1_COMM] + link.node_id, data=data,
+                                          is_extended_id=False))
+                bits += _frame_bits(len(data))
+                n += 1
+            self.sync_count += 1
+            self.bus.send(self._sync_msg)
+        self.tx_frames += n + 1
+        self.tx_bits += bits + self._sync_bits
+        return self.sync_count
+
+    def check_heartbeats(self, now: float | None = None) -> None:
+        """Mark configured axes whose heartbeat is older than the consumer timeout as faulted."""
+        t = time.monotonic() if now is None else now
+        limit = self.cfg.heartbeat_timeout
+        for link in self.links.values():
+            if link.configured and not link.needs_boot and t - link.heartbeat_t > limit:
+                link.needs_boot = True
+                silent = (t - link.heartbeat_t) * 1e3
+                self._fault(link, f"heartbeat lost: node {link.node_id} silent for {silent:.0f} ms "
+                                  f"(> {limit * 1e3:.0f} ms)")
+
+    def stop_node(self, name: str) -> None:
+        """NMT stop (the drive stops its PDOs; used after a fault once the axis is at rest)."""
+        self.links[name].node.nmt.send_command(0x02)
+
+    def close(self) -> None:
+        """Stop the poller, if any (the bus stays open: its owner shuts it down)."""
+        self.stop_poller()
+        for link in self.links.values():
+            link.configured = False
+
+
+def _own_ids(master: Master) -> frozenset[int]:
+    """COB-IDs only the master sends (udp_multicast loops them back to its own socket)."""
+    own = {SYNC_COB_ID, 0x000}
+    for link in master.links.values():
+        own |= {ob.PDO_BASES[ob.RPDO1_COMM] + link.node_id, 0x600 + link.node_id}
+    return frozenset(own)
+
+
+class _Counter(can.Listener):
+    """Counts the frames the master receives, except its own."""
+
+    def __init__(self, master: Master) -> None:
+        self.m = master
+        self.own = _own_ids(master)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id in self.own:
+            return
+        self.m.rx_frames += 1
+        self.m.rx_bits += _frame_bits(msg.dlc)
+
+
+_BITS = [0] * 9
+
+
+def _frame_bits(dlc: int) -> int:
+    b = _BITS[dlc]
+    if not b:
+        from services.gateway_can.canbus import frame_bits
+        b = _BITS[dlc] = frame_bits(dlc)
+    return b
+
+
+def _sat32(v: int) -> int:
+    return -0x80000000 if v < -0x80000000 else 0x7FFFFFFF if v > 0x7FFFFFFF else v
+
+
+def pdo_costs(n: int = 2000) -> dict[str, float]:
+    """µs per RPDO packed and per TPDO decoded: struct (this master) vs canopen's generic PDO objects.
+
+    Runs on a ``virtual`` bus of its own with nothing listening (the send cost of the bus itself is included in
+    both figures alike).
+    """
+    from canopen.pdo.base import PdoMap  # noqa: F401 (import check: canopen's generic PDO objects)
+
+    bus = can.Bus(interface="virtual", channel=f"pdo_costs_{id(object())}", receive_own_messages=False)
+    net = canopen.Network(bus)
+    node = canopen.RemoteNode(1, ob.load_od("rail"))
+    net.add_node(node)
+    out: dict[str, float] = {}
+    try:
+        node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
+        node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
+        rp = node.rpdo[1]
+        tp = node.tpdo[1]
+        cw_var, tgt_var = rp["Controlword"], rp["Target position"]
+        t0 = time.perf_counter()
+        for k in range(n):
+            cw_var.raw = 0x0F
+            tgt_var.raw = k
+            rp.transmit()
+        out["canopen_rpdo_us"] = (time.perf_counter() - t0) / n * 1e6
+        st = struct.Struct("<Hi")
+        t0 = time.perf_counter()
+        for k in range(n):
+            bus.send(can.Message(arbitration_id=0x201, data=st.pack(0x0F, k), is_extended_id=False))
+        out["struct_rpdo_us"] = (time.perf_counter() - t0) / n * 1e6
+        data = bytearray(struct.pack("<Hih", 0x27, 12345, -7))
+        t0 = time.perf_counter()
+        for _ in range(n):
+            tp.on_message(tp.cob_id, data, 0.0)
+            _ = (tp["Statusword"].raw, tp["Position actual value"].raw, tp["Torque actual value"].raw)
+        out["canopen_tpdo_us"] = (time.perf_counter() - t0) / n * 1e6
+        st1 = struct.Struct("<Hih")
+        t0 = time.perf_counter()
+        for _ in range(n):
+            _ = st1.unpack(data)
+        out["struct_tpdo_us"] = (time.perf_counter() - t0) / n * 1e6
+    finally:
+        bus.shutdown()
+    return out
