@@ -273,11 +273,11 @@ def test_heartbeat_loss_faults_the_gateway_and_reset_recovers(rig: Rig) -> None:
     rig.running()
     os.kill(rig.drives.p.pid, signal.SIGSTOP)
     try:
-        m = rig.wait(lambda m: m.mode == "fault", 10.0)
+        # the three nodes' heartbeats time out one after the other (each on its own phase): wait for all three
+        m = rig.wait(lambda m: m.mode == "fault" and all("heartbeat lost" in a.fault for a in m.axes), 10.0)
     finally:
         os.kill(rig.drives.p.pid, signal.SIGCONT)
     assert "heartbeat lost" in m.fault
-    assert all("heartbeat lost" in a.fault for a in m.axes)
     st = rig.status("gateway_can")
     assert "heartbeat lost" in str(st.extra["fault"])
     rig.command("reset")                                               # re-boots the nodes, homing, running
