@@ -280,8 +280,15 @@ def test_heartbeat_loss_faults_the_gateway_and_reset_recovers(rig: Rig) -> None:
     assert "heartbeat lost" in m.fault
     st = rig.status("gateway_can")
     assert "heartbeat lost" in str(st.extra["fault"])
-    rig.command("reset")                                               # re-boots the nodes, homing, running
-    rig.wait(lambda m: m.mode == "running" and not m.fault, WAIT)
+    # reset re-boots the nodes, homes, runs. The resumed emulator first works through the SYNCs queued in its
+    # socket while it was stopped; on a loaded machine its heartbeat can lapse again meanwhile, which is a new
+    # fault (seen once in CI: 156 ms of silence) — an operator resets again, and so does the test (at most 3)
+    for _ in range(3):
+        rig.command("reset")
+        m = rig.wait(lambda m: m.mode in ("running", "fault") and (m.mode == "fault") == bool(m.fault), WAIT)
+        if m.mode == "running":
+            break
+    assert m.mode == "running" and not m.fault
 
 
 def test_bad_options_exit_2_in_one_line() -> None:
