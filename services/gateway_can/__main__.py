@@ -39,9 +39,8 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
     p.add_argument("--boot-timeout", type=positive_float, default=5.0, metavar="S",
                    help="wait this long for each drive's boot-up or heartbeat (5)")
     p.add_argument("--heartbeat-ms", type=int, default=20, metavar="MS",
-                   help="producer heartbeat written to the drives (0x1017); 3 periods of silence = fault (20: the "
-                        "EDS default of 10 ms gave 30 ms, and the emulator's heartbeat thread was seen 57 ms late "
-                        "on a loaded 2-CPU machine)")
+                   help="producer heartbeat written to the drives (0x1017); 5 periods of silence = fault (20 ms: "
+                        "100 ms; the emulator's heartbeat thread was seen 57–60 ms late on a loaded 2-CPU machine)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="run the SYNC loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
     p.add_argument("--sync-catch-up", type=int, default=20, metavar="N",

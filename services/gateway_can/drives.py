@@ -697,6 +697,9 @@ def run(args: argparse.Namespace, node: Any, stop: threading.Event) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     prog = "minisim-drives"
     args = parse(parser(prog), argv)
+    # the heartbeat thread must get the GIL back from the SYNC handler within a fraction of its period (the
+    # interpreter's default switch interval is 5 ms)
+    sys.setswitchinterval(2e-4)
     if args.no_zenoh:
         def body() -> int:
             setup_logging(args.verbose)

@@ -278,7 +278,9 @@ class MasterConfig:
     eds_dir: str | Path | None = None
     heartbeat_ms: int = 10
     """Producer heartbeat time written to 0x1017 of every drive [ms]."""
-    heartbeat_factor: float = 3.0
+    heartbeat_factor: float = 5.0
+    # 3 periods (60 ms at 20 ms) was seen to lapse in CI on a loaded 2-CPU machine while the drives were healthy:
+    # the emulator's heartbeat thread was not scheduled for 60 ms. 5 periods: a dead drive is seen within 100 ms.
     """A node silent for more than this many heartbeat periods is lost."""
     sdo_timeout: float = 0.5
     """SDO response timeout [s] (canopen's default 0.3 s is short for a loaded 2-CPU machine)."""
