@@ -43,8 +43,10 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
                         "100 ms; the emulator's heartbeat thread was seen 57–60 ms late on a loaded 2-CPU machine)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="run the SYNC loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
-    p.add_argument("--sync-catch-up", type=int, default=20, metavar="N",
-                   help="send up to N overdue SYNCs at once after a stall instead of skipping them (20; 0 skips)")
+    p.add_argument("--sync-catch-up", type=int, default=None, metavar="N",
+                   help="after a stall of the loop, send up to N overdue SYNCs at once instead of skipping them "
+                        "(default: 100 on the emulated buses, whose drives advance one period per SYNC; 0 on "
+                        "socketcan: a real drive would run the burst's targets at burst speed)")
     p.add_argument("--axes", default="rail,seat,wheel", metavar="A,B", help="axes to drive (rail,seat,wheel)")
     p.add_argument("--verbose", "-v", action="store_true")
     add_bus_arguments(p)
@@ -72,14 +74,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise UsageError(f"EDS file not found: {ob.eds_path(a, args.eds_dir)}")
         limits = safety.load_limits(args.limits)
         platform = _platform(args.platform)
-        if args.sync_catch_up < 0:
-            raise UsageError(f"--sync-catch-up must be >= 0, got {args.sync_catch_up}")
+        catch_up = args.sync_catch_up
+        if catch_up is None:
+            catch_up = 0 if args.can_interface == "socketcan" else 100
+        if catch_up < 0:
+            raise UsageError(f"--sync-catch-up must be >= 0, got {catch_up}")
         try:
             opts = canbus.can_options(args)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         gopts = GatewayOptions(sync_hz=args.sync_hz, state_every=round(every), boot_timeout=args.boot_timeout,
-                               cabin_every=max(1, round(args.sync_hz / 100.0)), catch_up=args.sync_catch_up)
+                               cabin_every=max(1, round(args.sync_hz / 100.0)), catch_up=catch_up)
         decoder = CabinDecoder(load_dbc()) if args.cabin_input else None
         try:
             bus = canbus.open_bus(opts)

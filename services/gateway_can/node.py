@@ -105,10 +105,12 @@ class GatewayOptions:
     """|velocity| below which a CSP axis is at rest [m/s, rad/s]."""
     cabin_every: int = 10
     """driver/input every N cycles with the cabin input (10 at 1 kHz = 100 Hz)."""
-    catch_up: int = 20
-    """A loop that fell behind by at most this many periods sends the overdue SYNCs at once instead of skipping
-    them (services.common.loop): the drives advance one period per SYNC, so no cycle is lost; a longer stall
-    is skipped and counted in ``missed_syncs``. Late SYNCs are counted in status (``late_syncs``)."""
+    catch_up: int = 0
+    """After a stall, send up to this many overdue SYNCs at once instead of skipping them (services.common.loop).
+    For the emulated drives (one plant period per SYNC) it keeps every cycle: the CLI uses 100 on the emulated
+    buses. Never on real drives (0 on socketcan): a CSP drive interpolates its targets over the SYNC period it
+    measures, so a burst would run the skipped cycles' motion at burst speed. Skipped cycles are counted in
+    ``missed_syncs``, late ones in status (``late_syncs``)."""
 
     @property
     def dt(self) -> float:

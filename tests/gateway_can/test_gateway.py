@@ -134,7 +134,8 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
         # heartbeat gaps of 57 ms, so it is not used here (MINISIM_TEST_RT=PRIO to try it)
         gateway = Proc([sys.executable, "-m", "services.gateway_can", *can_args, "--connect", ep, "--cabin-input",
                         "--realtime", os.environ.get("MINISIM_TEST_RT", "0"),
-                        "--sync-catch-up", os.environ.get("MINISIM_TEST_CATCHUP", "20")])
+                        *(["--sync-catch-up", os.environ["MINISIM_TEST_CATCHUP"]]
+                          if "MINISIM_TEST_CATCHUP" in os.environ else [])])
         try:
             r = Rig(node, ep, can_port, drives, gateway)
             r.wait(lambda m: m.mode == "running", 60.0)
@@ -187,9 +188,12 @@ def test_sine_is_tracked_and_no_sync_is_missed(rig: Rig) -> None:
     elapsed = (g1.uptime_s - g0.uptime_s) * 1000.0
     print(f"SYNC: {sent} sent in {elapsed:.0f} periods, {missed} skipped, {late} late, {seen} seen by the emulator")
     assert sent > 10_000
-    # the two status queries are some ms apart (and a caught-up burst may be in flight): a dropped SYNC would
-    # open a gap that stays; 20 cycles is the catch-up bound
-    assert abs(seen - sent) <= 20
+    # the gateway's and the emulator's statuses are taken some ms apart (each stamps its reply): over that skew the
+    # gateway sends one SYNC per ms, so correct the emulator's count by it; what remains is the SYNCs in flight at
+    # either end (a caught-up burst: a few) — lost SYNCs would add up over the 11,000 cycles
+    skew_ms = ((d1.stamp_ns - g1.stamp_ns) - (d0.stamp_ns - g0.stamp_ns)) / 1e6
+    print(f"status skew {skew_ms:+.1f} ms")
+    assert abs(seen - skew_ms - sent) <= 10
     assert missed == 0
 
 
