@@ -209,15 +209,17 @@ def test_watchdog_returns_to_neutral_gently_then_holds(rig: Rig) -> None:
     # the drives' own time: one period per SYNC (a skipped deadline pauses the emulated drives too, so the
     # setpoint clock m.t would show those pauses as accelerations)
     t = np.array([m.sync_count * 1e-3 for m in seg])
-    x = np.array([m.axes[0].position for m in seg])
+    x = np.array([m.axes[0].raw_position for m in seg])     # the encoder: the platform itself, not the filter
     assert abs(x[-1]) < 0.002 and x[0] > 0.14
-    # second difference over ~100 ms (25 states at 250 Hz; a feedback that is one SYNC late then misplaces a
-    # point by 1 ms: 0.01 m/s² at 0.1 m/s): the return stays below 0.1 m/s² (+ 0.02 for that and the noise)
+    # second difference over ~100 ms (25 states at 250 Hz) of the encoder in drive time: the return stays below
+    # 0.1 m/s² (the envelope commands 0.08; quantisation adds ~2e-3 at this spacing)
     k = 25
-    h = t[2 * k:] - t[k:-k]
-    acc = (x[2 * k:] - 2 * x[k:-k] + x[:-2 * k]) / (h * h)
+    # states are not evenly spaced in drive time (late cycles, SYNCs caught up): the three-point second difference
+    # for uneven spacing, 2·[(x₂ − x₁)/h₂ − (x₁ − x₀)/h₁]/(h₁ + h₂)
+    h1, h2 = t[k:-k] - t[:-2 * k], t[2 * k:] - t[k:-k]
+    acc = 2 * ((x[2 * k:] - x[k:-k]) / h2 - (x[k:-k] - x[:-2 * k]) / h1) / (h1 + h2)
     print(f"return to neutral: max |a| {np.abs(acc).max():.4f} m/s² over {t[-1] - t[0]:.1f} s")
-    assert np.abs(acc).max() < 0.1 + 0.02
+    assert np.abs(acc).max() < 0.1
     st = rig.status("gateway_can")
     assert int(st.extra["rail_watchdog_trips"]) >= 1
 
