@@ -79,6 +79,7 @@ NMT_START, NMT_STOP, NMT_ENTER_PRE_OPERATIONAL, NMT_RESET_NODE, NMT_RESET_COMMUN
 NMT_NAMES = {NMT_INITIALISING: "initialising", NMT_STOPPED: "stopped", NMT_OPERATIONAL: "operational",
              NMT_PRE_OPERATIONAL: "pre-operational"}
 SYNC_ID = 0x080
+SYNC_OVERFLOW = 240   # synchronous counter overflow value (CiA 301 0x1019) the gateway uses
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_MAPPING = 0x06040041
 ABORT_READ_ONLY = 0x06010002
@@ -230,6 +231,9 @@ class Counters:
     malformed: int = 0
     send_errors: int = 0
     syncs: int = 0
+    syncs_lost: int = 0
+    """Gaps in the SYNC counter (CiA 301: a 1-byte SYNC carries a counter 1..overflow): SYNCs never received."""
+    sync_counter: int = -1
     sync_ns_total: int = 0
     sync_ns_max: int = 0
     last_malformed: str = ""
@@ -299,7 +303,7 @@ class DriveBus:
         self.stop_event.set()
         self._hb_wake.set()
         for t in self._threads:
-            t.join(5.0)
+            t.join(1.0)             # both loops look at stop_event at least every 0.1 s
 
     # --- receiving -------------------------------------------------------------------------------------
 
@@ -339,6 +343,11 @@ class DriveBus:
                 if len(data) > 1:
                     self.malformed(f"SYNC with {len(data)} bytes")
                     return
+                if data:
+                    c = self.counters
+                    if c.sync_counter >= 1:   # the next value after ``last``, wrapping from SYNC_OVERFLOW to 1
+                        c.syncs_lost += (data[0] - c.sync_counter - 1) % SYNC_OVERFLOW
+                    c.sync_counter = data[0]
                 self.on_sync()
                 return
             slave = self._rpdo_ids.get(cid)
@@ -471,7 +480,8 @@ class DriveBus:
     def status(self) -> dict[str, float | int | str | bool]:
         c = self.counters
         out: dict[str, float | int | str | bool] = {
-            "syncs": c.syncs, "frames_in": c.frames_in, "frames_out": c.frames_out, "malformed": c.malformed,
+            "syncs": c.syncs, "syncs_lost": c.syncs_lost,
+            "frames_in": c.frames_in, "frames_out": c.frames_out, "malformed": c.malformed,
             "send_errors": c.send_errors, "last_malformed": c.last_malformed,
             "sync_us_mean": round(c.sync_ns_total / c.syncs / 1000.0, 1) if c.syncs else 0.0,
             "sync_us_max": round(c.sync_ns_max / 1000.0, 1),
@@ -685,7 +695,8 @@ def run(args: argparse.Namespace, node: Any, stop: threading.Event) -> int:
                  ", ".join(f"{a.axis}={a.node_id}" for a in axes))
         if node is not None:
             node.ready()
-        stop.wait()
+        while not stop.wait(0.2):   # a bounded wait: the SIGTERM handler runs on this (main) thread
+            pass
         return 0
     finally:
         drives.stop()

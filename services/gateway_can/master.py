@@ -69,6 +69,7 @@ from services.gateway_can import objects as ob
 from services.gateway_can.cia402 import State, state_of_statusword
 
 SYNC_COB_ID = 0x80
+SYNC_COUNTER_OVERFLOW = 240   # CiA 301 0x1019: the SYNC carries a counter 1..240
 _NO_VELOCITY = -(1 << 40)
 NMT_BOOTUP = 0
 
@@ -307,8 +308,10 @@ class Master:
         self.rx_bits = 0
         self._lock = threading.Lock()
         self._on_fault: Callable[[str, str], None] | None = None
-        self._sync_msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
-        self._sync_bits = _frame_bits(0)
+        # SYNC with the CiA 301 synchronous counter (1..240, wrapping): a drive can tell a lost SYNC from a late one
+        self._sync_msgs = [can.Message(arbitration_id=SYNC_COB_ID, data=bytes([k]), is_extended_id=False)
+                           for k in range(1, SYNC_COUNTER_OVERFLOW + 1)]
+        self._sync_bits = _frame_bits(1)
         self.links: dict[str, AxisLink] = {}
         for name in self.cfg.axes:
             nid = self.cfg.node_ids[name]
@@ -583,7 +586,7 @@ class Master:
                 bits += _frame_bits(len(data))
                 n += 1
             self.sync_count += 1
-            self.bus.send(self._sync_msg)
+            self.bus.send(self._sync_msgs[(self.sync_count - 1) % SYNC_COUNTER_OVERFLOW])
         self.tx_frames += n + 1
         self.tx_bits += bits + self._sync_bits
         return self.sync_count

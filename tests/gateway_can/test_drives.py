@@ -278,3 +278,20 @@ def test_bad_cli_exits_2(args: list[str], reason: str) -> None:
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and reason in lines[0].lower(), lines
+
+
+def test_sync_counter_gaps_are_counted_as_lost_syncs() -> None:
+    """CiA 301 SYNC counter (1..240): a gap is a SYNC the drive never received, whatever the timing."""
+    from services.gateway_can.drives import SYNC_OVERFLOW, DriveBus, build_axes, parser
+
+    bus = can.Bus(interface="virtual", channel=f"sync-counter-{free_port()}", receive_own_messages=False)
+    try:
+        drives = DriveBus(bus, build_axes(parser().parse_args(["--axes", "rail", "--no-zenoh"])))
+        for k in [1, 2, 3, 5, 6, *range(7, SYNC_OVERFLOW + 1), 1, 2, 4]:   # 4 missing, then wraps, then 3 missing
+            drives.handle(can.Message(arbitration_id=0x80, data=bytes([k]), is_extended_id=False))
+        assert drives.counters.syncs == 5 + (SYNC_OVERFLOW - 6) + 3
+        assert drives.counters.syncs_lost == 2
+        drives.handle(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))   # no counter: none lost
+        assert drives.counters.syncs_lost == 2
+    finally:
+        bus.shutdown()

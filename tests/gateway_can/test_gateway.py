@@ -190,10 +190,12 @@ def test_sine_is_tracked_and_no_sync_is_missed(rig: Rig) -> None:
     assert sent > 10_000
     # the gateway's and the emulator's statuses are taken some ms apart (each stamps its reply): over that skew the
     # gateway sends one SYNC per ms, so correct the emulator's count by it; what remains is the SYNCs in flight at
-    # either end (a caught-up burst: a few) — lost SYNCs would add up over the 11,000 cycles
+    # either end (a caught-up burst)
     skew_ms = ((d1.stamp_ns - g1.stamp_ns) - (d0.stamp_ns - g0.stamp_ns)) / 1e6
-    print(f"status skew {skew_ms:+.1f} ms")
-    assert abs(seen - skew_ms - sent) <= 10
+    lost = int(d1.extra["syncs_lost"]) - int(d0.extra["syncs_lost"])
+    print(f"status skew {skew_ms:+.1f} ms, {lost} SYNC lost (counter gaps seen by the emulator)")
+    assert lost == 0                                  # exact: the SYNC counter (CiA 301) shows every gap
+    assert abs(seen - skew_ms - sent) <= 100          # and the counts agree up to a caught-up burst in flight
     assert missed == 0
 
 
