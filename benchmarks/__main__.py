@@ -22,9 +22,11 @@ from benchmarks import (
     bench_codec,
     bench_cueing,
     bench_drives,
+    bench_haptics,
     bench_latency,
     bench_loop,
     bench_recorder,
+    bench_seat,
     bench_traffic,
     bench_vehicle,
 )
@@ -39,6 +41,8 @@ BENCHMARKS: dict[str, Runner] = {
     "vehicle": bench_vehicle.run,
     "traffic": bench_traffic.run,
     "drives": bench_drives.run,
+    "seat": bench_seat.run,
+    "haptics": bench_haptics.run,
 }
 
 

@@ -52,6 +52,16 @@ services:
     command: ["minisim-cueing", "--algorithm", "classical",
               "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
 
+  seat:
+    <<: *service
+    command: ["minisim-seat", "--condition", "full", "--part", "seat",
+              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
+
+  haptics:
+    <<: *service
+    command: ["minisim-haptics",
+              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
+
   # The CANopen master and the safety envelope. With real drives: run this container on the machine wired to
   # the CAN bus with `network_mode: host`, `--can-interface socketcan --can-channel can0`, and drop `drives`.
   gateway_can:

@@ -6,12 +6,14 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from services.common.bus import BusOptions
+from services.common.bus import BusOptions, Node
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -70,3 +72,17 @@ def procs() -> Iterator[list[Proc]]:
     yield started
     for p in started:
         p.end()
+
+
+def collect(node: Node, key: str, cls: type[Any], n: int) -> tuple[list[Any], threading.Event]:
+    """Subscribe ``node`` to ``key``: the messages received, and an event set once ``n`` have arrived."""
+    got: list[Any] = []
+    done = threading.Event()
+
+    def on_msg(m: Any) -> None:
+        got.append(m)
+        if len(got) >= n:
+            done.set()
+
+    node.subscriber(key, cls, on_msg)
+    return got, done

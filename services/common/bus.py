@@ -323,6 +323,15 @@ class Mailbox(Subscription, Generic[M]):
         """Seconds since the newest valid message arrived (inf if none yet)."""
         return time.monotonic() - self._last_mono if self._last is not None else float("inf")
 
+    def wait_newer(self, wake: threading.Event, seen: int, timeout: float) -> M | None:
+        """For event-driven nodes (``Node.latest(..., wake=wake)``): wait up to ``timeout`` for ``wake``, then the
+        newest message if one arrived after the ``seen``-th (compare :attr:`count`), else ``None``."""
+        if not wake.wait(timeout):
+            return None
+        wake.clear()
+        msg = self.get()
+        return None if msg is None or self.count == seen else msg
+
 
 # --- the node --------------------------------------------------------------------------------------
 

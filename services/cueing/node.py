@@ -103,11 +103,8 @@ def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5) -> int:
     node.ready()
     last_count = 0
     while not node.stop_event.is_set():
-        if not wake.wait(stale_s):
-            continue
-        wake.clear()
-        vs = inbox.get()
-        if vs is None or inbox.count == last_count:
+        vs = inbox.wait_newer(wake, last_count, stale_s)
+        if vs is None:
             continue
         last_count = inbox.count
         sp = runner.feed(vs.t, vs.head_specific_force[0])

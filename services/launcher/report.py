@@ -164,6 +164,8 @@ def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] |
             parts.extend(_headway_section(recording, out_dir, str((up_doc or {}).get("cabin") or "cab0")))
         if not chans:
             parts.append("<p>No messages were recorded.</p>")
+    if up_doc is not None and any(sv.get("name") == "haptics" for sv in up_doc.get("services", [])):
+        parts.extend(_wheel_section(out_dir))
     parts.append("</body></html>")
     path = out_dir / "report.html"
     path.write_text("\n".join(parts))
@@ -187,6 +189,19 @@ def _headway_section(recording: Path, out_dir: Path, cabin: str) -> list[str]:
     return [f"<h2>Headway ({html.escape(cabin)})</h2><table>"
             + "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in rows)
             + f"</table><img src='{png.name}' alt='gap and headway'>"]
+
+
+def _wheel_section(out_dir: Path) -> list[str]:
+    """The haptic wheel's model figure: released at 60 km/h from 30°, with the passivity observer's energy."""
+    from services.haptics.plots import plot_wheel_return, simulate_wheel_return, wheel_return_figures
+
+    r = simulate_wheel_return()
+    energy = wheel_return_figures(r)["min_energy_j"]
+    png = plot_wheel_return(out_dir / "wheel_return.png", r)
+    return [f"<h2>Steering wheel (haptics model)</h2><p>Released at 60 km/h from 30° of wheel angle with the "
+            f"run's haptics parameters (closed loop with the emulated wheel axis, 1 kHz); lowest observed energy "
+            f"{energy if isinstance(energy, float) else min(energy):.3g} J.</p>"
+            f"<img src='{png.name}' alt='wheel return'>"]
 
 
 def report_parser(prog: str = "minisim report") -> Parser:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-import threading
 
 import pytest
 
@@ -12,7 +11,7 @@ from services.common.loop import RateLoop
 from services.common.messages import PlatformSetpoint, VehicleState
 from services.cueing.base import MotionLimits
 from services.cueing.node import CueingRunner
-from tests.conftest import Proc, free_port
+from tests.conftest import Proc, collect, free_port
 
 WAIT = 20.0
 
@@ -35,15 +34,7 @@ def test_node_turns_vehicle_states_into_setpoints(procs: list[Proc]) -> None:
               "--condition", "L-Off", "--rate", "100"])
     procs.append(p)
     with Node("test", BusOptions(connect=(ep,))) as node:
-        got: list[PlatformSetpoint] = []
-        done = threading.Event()
-
-        def on_sp(m: PlatformSetpoint) -> None:
-            got.append(m)
-            if len(got) >= 150:
-                done.set()
-
-        node.subscriber(node.keys.platform_setpoint, PlatformSetpoint, on_sp)
+        got, done = collect(node, node.keys.platform_setpoint, PlatformSetpoint, 150)
         pub = node.publisher(node.keys.vehicle_state, VehicleState, block=True)
         assert pub.wait_for_subscribers(WAIT), p.p.stderr.read().decode() if p.p.poll() is not None else ""
         loop = RateLoop(200.0)   # pacing only: simulated time runs at 0.01 s per sample, twice real time

@@ -77,3 +77,16 @@ def test_report_has_the_headway_section_when_traffic_was_recorded(tmp_path: Path
     assert re.search(r"<td>mean time headway \[s\]</td><td>1\.50</td>", page)
     assert re.search(r"<td>VARdec \[m²/s⁴\]</td><td>1\.000</td>", page)
     assert (tmp_path / "out" / "headway.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_report_of_a_run_with_haptics_shows_the_wheel_return(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    synthetic_recording(run / "recording.mcap")
+    (run / "up.json").write_text(json.dumps({"ok": True, "cabin": "cab0", "duration_s": 2.0, "services": [
+        {"name": "haptics", "alive_after_s": 0.4, "exit_code": 0, "failure": ""}]}))
+    assert main(["report", str(run)]) == 0
+    page = (run / "report.html").read_text()
+    m = re.search(r"lowest observed energy (\S+) J", page)
+    assert m is not None and float(m.group(1)) >= -1e-3      # passive: the observer's energy never goes negative
+    assert (run / "wheel_return.png").read_bytes()[:8] == PNG_MAGIC
