@@ -4,7 +4,8 @@
 else. Each service is started through its own CLI (``python -m services.<name>``) with the shared bus
 options, its output going to ``<out>/logs/<name>.log``. ``up`` then waits for every service's liveliness
 token, shows a live status table, optionally records the bus, and after ``--duration`` or on Ctrl-C stops
-the services in reverse start order (SIGTERM, then SIGKILL after ``--stop-timeout``) and writes
+the services in reverse start order and then the recorder (SIGTERM, then SIGKILL after ``--stop-timeout``)
+and writes
 ``<out>/report.html`` (see services.launcher.report).
 
 Exit status 0 only when every service came alive, ran to the end and stopped cleanly (exit status 0);
@@ -86,8 +87,8 @@ def up_parser(prog: str = "minisim up") -> Parser:
                    "declare the liveliness token minisim/<cabin>/alive/NAME (repeatable)")
     p.add_argument("--alive-timeout", type=float, default=20.0, metavar="S",
                    help="each service must be alive within S seconds of its start (20)")
-    p.add_argument("--stop-timeout", type=float, default=5.0, metavar="S",
-                   help="after SIGTERM, wait S seconds before SIGKILL (5)")
+    p.add_argument("--stop-timeout", type=float, default=10.0, metavar="S",
+                   help="after SIGTERM, wait S seconds before SIGKILL (10)")
     p.add_argument("--router-listen", metavar="ENDPOINT", default=DEFAULT_ROUTER_ENDPOINT,
                    help=f"where the hosted discovery router listens ({DEFAULT_ROUTER_ENDPOINT})")
     p.add_argument("--no-router", action="store_true",
@@ -292,31 +293,40 @@ class Supervisor:
     # stopping
 
     def stop_children(self) -> None:
-        for c in reversed(self.children):
-            if c.proc is not None and c.exit_code is None and c.proc.poll() is None:
-                c.stopped_by_us = True
-                try:
-                    c.proc.send_signal(signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        for c in reversed(self.children):
-            if c.proc is None:
-                continue
-            try:
-                rc = c.proc.wait(timeout=self.args.stop_timeout)
-            except subprocess.TimeoutExpired:
-                c.proc.kill()
-                rc = c.proc.wait()
-                c.failure = c.failure or f"did not stop within {self.args.stop_timeout:g} s of SIGTERM"
-            if c.exit_code is None:
-                c.exit_code = rc
-                # A service stopped by our SIGTERM before it was even alive (another one failed during
-                # start-up) did not fail itself; any other non-zero status when stopped is a failure.
-                interrupted_start = c.alive_after_s is None and rc == -signal.SIGTERM
-                if rc != 0 and not c.failure and not interrupted_start:
-                    c.failure = f"exited with status {rc} when stopped"
-            if c.log_fh is not None:
-                c.log_fh.close()
+        """SIGTERM the services (reverse start order), wait for them, then the recorder: it records their last
+        messages and, alone on the CPU, finishes its file quickly (with every service stopping at once on a
+        loaded 2-CPU machine it once needed more than 5 s and was killed)."""
+        rec = [c for c in self.children if c.name == RECORDER.name]
+        others = [c for c in reversed(self.children) if c.name != RECORDER.name]
+        for group in (others, rec):
+            for c in group:
+                if c.proc is not None and c.exit_code is None and c.proc.poll() is None:
+                    c.stopped_by_us = True
+                    try:
+                        c.proc.send_signal(signal.SIGTERM)
+                    except ProcessLookupError:
+                        pass
+            for c in group:
+                self._reap(c)
+
+    def _reap(self, c: Child) -> None:
+        if c.proc is None:
+            return
+        try:
+            rc = c.proc.wait(timeout=self.args.stop_timeout)
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            rc = c.proc.wait()
+            c.failure = c.failure or f"did not stop within {self.args.stop_timeout:g} s of SIGTERM"
+        if c.exit_code is None:
+            c.exit_code = rc
+            # A service stopped by our SIGTERM before it was even alive (another one failed during
+            # start-up) did not fail itself; any other non-zero status when stopped is a failure.
+            interrupted_start = c.alive_after_s is None and rc == -signal.SIGTERM
+            if rc != 0 and not c.failure and not interrupted_start:
+                c.failure = f"exited with status {rc} when stopped"
+        if c.log_fh is not None:
+            c.log_fh.close()
 
     def close_bus(self) -> None:
         for ent in (getattr(self, "_alive_sub", None),):
