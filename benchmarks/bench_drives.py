@@ -123,7 +123,8 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
             with cond:
                 base = states[-1].axes[0].raw_position
                 n_before = len(states)
-            x += 0.005 if i % 2 == 0 else -0.005
+            sign = 1.0 if i % 2 == 0 else -1.0
+            x += 0.005 * sign
             t_pub = time.time_ns()
             moved: list[DrivesState] = []
             for _ in range(100):                             # 0.2 s at the new setpoint
@@ -131,7 +132,10 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
                 t_sp += 0.002
                 pub.put(PlatformSetpoint(t=t_sp, position=x))
                 with cond:
-                    moved = [m for m in states[n_before:] if abs(m.axes[0].raw_position - base) > 3 * 6.1e-6]
+                    # a state published after the step may still report a SYNC from before it: only feedback
+                    # of later SYNCs, moved towards the new setpoint, counts
+                    moved = [m for m in states[n_before:] if m.stamp_ns > t_pub
+                             and (m.axes[0].raw_position - base) * sign > 3 * 6.1e-6]
                 if moved:
                     break
             if moved:
