@@ -45,7 +45,7 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
                    help="run the SYNC loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
     p.add_argument("--sync-catch-up", type=int, default=None, metavar="N",
                    help="after a stall of the loop, send up to N overdue SYNCs at once instead of skipping them "
-                        "(default: 100 on the emulated buses, whose drives advance one period per SYNC; 0 on "
+                        "(default: 50 on the emulated buses, whose drives advance one period per SYNC; 0 on "
                         "socketcan: a real drive would run the burst's targets at burst speed)")
     p.add_argument("--axes", default="rail,seat,wheel", metavar="A,B", help="axes to drive (rail,seat,wheel)")
     p.add_argument("--verbose", "-v", action="store_true")
@@ -76,7 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         platform = _platform(args.platform)
         catch_up = args.sync_catch_up
         if catch_up is None:
-            catch_up = 0 if args.can_interface == "socketcan" else 100
+            catch_up = 0 if args.can_interface == "socketcan" else 50
         if catch_up < 0:
             raise UsageError(f"--sync-catch-up must be >= 0, got {catch_up}")
         try:

@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import argparse
-import socket
 from dataclasses import dataclass
 
 import can
@@ -105,25 +104,13 @@ def can_argv(opts: CanOptions) -> list[str]:
             "--can-port", str(opts.port)]
 
 
-UDP_RCVBUF = 4 * 1024 * 1024
-"""[B] receive buffer asked for on udp_multicast sockets (see :func:`open_bus`)."""
-
-
 def open_bus(opts: CanOptions) -> can.BusABC:
     """Open the python-can bus described by ``opts`` (classic CAN frames; own frames not received)."""
     if opts.interface == "udp_multicast":
-        bus = can.Bus(interface="udp_multicast", channel=opts.channel, port=opts.port, fd=False)
-        # A real CAN controller never holds more than a few frames, but a process that falls behind on the
-        # emulated bus has its datagrams queued in the socket: the kernel's default receive buffer (~200 kB,
-        # ~250 datagrams) overflowed on a burst of caught-up SYNC cycles and lost targets. Ask for 4 MB (the
-        # kernel caps it at net.core.rmem_max; python-can keeps the socket private: best effort).
-        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-        if isinstance(sock, socket.socket):
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF)
-            except OSError:
-                pass
-        return bus
+        # the kernel's default receive buffer (~200 kB, ~250 datagrams) is kept on purpose: a process that falls
+        # behind then loses frames (counted: the SYNC counter, heartbeats) instead of queueing seconds of them —
+        # with a 4 MB buffer an overloaded emulator answered SDO requests seconds late (make run on 2 CPUs)
+        return can.Bus(interface="udp_multicast", channel=opts.channel, port=opts.port, fd=False)
     if opts.interface == "socketcan":
         return can.Bus(interface="socketcan", channel=opts.channel)
     return can.Bus(interface="virtual", channel=opts.channel, receive_own_messages=False)

@@ -283,8 +283,9 @@ class MasterConfig:
     # 3 periods (60 ms at 20 ms) was seen to lapse in CI on a loaded 2-CPU machine while the drives were healthy:
     # the emulator's heartbeat thread was not scheduled for 60 ms. 5 periods: a dead drive is seen within 100 ms.
     """A node silent for more than this many heartbeat periods is lost."""
-    sdo_timeout: float = 0.5
-    """SDO response timeout [s] (canopen's default 0.3 s is short for a loaded 2-CPU machine)."""
+    sdo_timeout: float = 1.0
+    """SDO response timeout [s] (canopen's default 0.3 s is short for a loaded 2-CPU machine; 0.5 s was seen to
+    time out at boot with the nine services of ``make run``)."""
     step_timeout: float = 0.5
     """Time allowed for each step of the enable sequence [s]."""
 

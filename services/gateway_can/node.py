@@ -107,9 +107,10 @@ class GatewayOptions:
     """driver/input every N cycles with the cabin input (10 at 1 kHz = 100 Hz)."""
     catch_up: int = 0
     """After a stall, send up to this many overdue SYNCs at once instead of skipping them (services.common.loop).
-    For the emulated drives (one plant period per SYNC) it keeps every cycle: the CLI uses 100 on the emulated
-    buses. Never on real drives (0 on socketcan): a CSP drive interpolates its targets over the SYNC period it
-    measures, so a burst would run the skipped cycles' motion at burst speed. Skipped cycles are counted in
+    For the emulated drives (one plant period per SYNC) it keeps every cycle: the CLI uses 50 on the emulated
+    buses (a burst of 200 frames still fits a socket's default receive buffer). Never on real drives (0 on
+    socketcan): a CSP drive interpolates its targets over the SYNC period it measures, so a burst would run the
+    skipped cycles' motion at burst speed. Skipped cycles are counted in
     ``missed_syncs``, late ones in status (``late_syncs``)."""
 
     @property
@@ -123,6 +124,10 @@ TORQUE_MODEL_SIGMA: dict[str, float] = {"rail": 0.3, "seat": 0.3, "wheel": 0.5}
 (the driver's hand on the wheel) bias that reading by tenths of a N·m. At the sensor's σ the filter trusted it
 so much that 13–20 % of the encoder samples failed the innovation gate in live runs; at these values 0–0.4 %
 do, with the same tracking (1.1 mm RMS on the ±0.2 m sine)."""
+
+
+BOOT_ATTEMPTS = 3
+"""Configuring a drive is retried after an SDO failure (a slow answer on a loaded machine), up to this many times."""
 
 
 @dataclass
@@ -321,11 +326,17 @@ class Gateway:
 
         def work() -> None:
             for n in todo:
-                try:
-                    self.master.configure(n, self.opts.boot_timeout)
-                except MasterError as exc:
-                    self._boot_errors[n] = str(exc)
-                    self.master.links[n].fault = str(exc)     # needs_boot stays True: a reset tries again
+                for attempt in range(BOOT_ATTEMPTS):  # nothing is enabled yet: a failed boot step may be retried
+                    try:
+                        self.master.configure(n, self.opts.boot_timeout)
+                        break
+                    except MasterError as exc:
+                        if attempt + 1 < BOOT_ATTEMPTS and "SDO failure" in str(exc):
+                            self.log(f"boot of {n} failed ({exc}); trying again")
+                            continue
+                        self._boot_errors[n] = str(exc)
+                        self.master.links[n].fault = str(exc)     # needs_boot stays True: a reset tries again
+                        break
 
         t = threading.Thread(target=work, name="gateway-boot", daemon=True)
         self._booting = t

@@ -29,7 +29,7 @@ def plot_headway(series: EgoSeries, m: HeadwayMetrics, path: str | Path, title: 
     t = series.t
     follow = car_following_mask(t, series.gap, series.ego_speed, p)
     ht = series.time_headway(p)
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         closing = series.ego_speed - series.lead_speed
         ttc = np.where(np.isfinite(series.gap) & (series.gap > 0) & (closing > 0), series.gap / closing, np.nan)
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
