@@ -73,12 +73,13 @@ SYNC_COUNTER_OVERFLOW = 240   # CiA 301 0x1019: the SYNC carries a counter 1..24
 _NO_VELOCITY = -(1 << 40)
 NMT_BOOTUP = 0
 
-CW_DISABLE_VOLTAGE = 0x00
-CW_QUICK_STOP = 0x02          # quick stop: bit 2 = 0, bit 1 = 1 (IEC 61800-7-201 controlword table)
-CW_SHUTDOWN = 0x06
-CW_SWITCH_ON = 0x07
-CW_ENABLE_OPERATION = 0x0F
-CW_FAULT_RESET = 0x80
+# Controlword *commands* (IEC 61800-7-201 controlword table), built from the bits of objects.py
+CMD_DISABLE_VOLTAGE = 0x00
+CMD_QUICK_STOP = ob.CW_ENABLE_VOLTAGE                               # 0x02: bit 2 (quick stop, active low) = 0
+CMD_SHUTDOWN = ob.CW_ENABLE_VOLTAGE | ob.CW_QUICK_STOP              # 0x06
+CMD_SWITCH_ON = CMD_SHUTDOWN | ob.CW_SWITCH_ON                      # 0x07
+CMD_ENABLE_OPERATION = CMD_SWITCH_ON | ob.CW_ENABLE_OPERATION       # 0x0F
+CMD_FAULT_RESET = ob.CW_FAULT_RESET                                 # 0x80
 
 EMCY_TEXT: dict[int, str] = {
     ob.EMCY_FOLLOWING_ERROR: "following error",
@@ -117,17 +118,17 @@ class DriveControl:
     """
 
     NEXT: ClassVar[dict[State, int]] = {
-        State.SWITCH_ON_DISABLED: CW_SHUTDOWN,
-        State.READY_TO_SWITCH_ON: CW_SWITCH_ON,
-        State.SWITCHED_ON: CW_ENABLE_OPERATION,
-        State.OPERATION_ENABLED: CW_ENABLE_OPERATION,
-        State.QUICK_STOP_ACTIVE: CW_QUICK_STOP,        # option 2: ends in Switch on disabled, then again
+        State.SWITCH_ON_DISABLED: CMD_SHUTDOWN,
+        State.READY_TO_SWITCH_ON: CMD_SWITCH_ON,
+        State.SWITCHED_ON: CMD_ENABLE_OPERATION,
+        State.OPERATION_ENABLED: CMD_ENABLE_OPERATION,
+        State.QUICK_STOP_ACTIVE: CMD_QUICK_STOP,        # option 2: ends in Switch on disabled, then again
     }
 
     def __init__(self, step_timeout: float = 0.5) -> None:
         self.step_timeout = step_timeout
         self.goal = "disabled"
-        self.controlword = CW_SHUTDOWN
+        self.controlword = CMD_SHUTDOWN
         self.state: State | None = None
         self.fault = ""
         self._reset = False
@@ -155,27 +156,27 @@ class DriveControl:
         self.state = s
         if s in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             if self._reset and s is State.FAULT_REACTION_ACTIVE:
-                self.controlword = CW_DISABLE_VOLTAGE     # reset asked for: wait for the reaction to end in Fault
+                self.controlword = CMD_DISABLE_VOLTAGE     # reset asked for: wait for the reaction to end in Fault
                 return self.controlword
             if self._reset and s is State.FAULT:
                 # rising edge of bit 7: 0x00 for one cycle, then 0x80 until the drive leaves Fault
-                self.controlword = CW_FAULT_RESET if self.controlword == CW_DISABLE_VOLTAGE or \
-                    self.controlword == CW_FAULT_RESET else CW_DISABLE_VOLTAGE
+                self.controlword = CMD_FAULT_RESET if self.controlword == CMD_DISABLE_VOLTAGE or \
+                    self.controlword == CMD_FAULT_RESET else CMD_DISABLE_VOLTAGE
                 return self.controlword
             if not self.fault:
                 self.fault = f"drive in {state_name(s)}"
-            self.controlword = CW_DISABLE_VOLTAGE
+            self.controlword = CMD_DISABLE_VOLTAGE
             return self.controlword
         self._reset = False
         if self.goal == "quick_stop":
-            self.controlword = CW_QUICK_STOP if s in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) \
-                else CW_DISABLE_VOLTAGE
+            self.controlword = CMD_QUICK_STOP if s in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) \
+                else CMD_DISABLE_VOLTAGE
             return self.controlword
         if self.goal == "disabled":
-            self.controlword = CW_SHUTDOWN if s is not State.QUICK_STOP_ACTIVE else CW_QUICK_STOP
+            self.controlword = CMD_SHUTDOWN if s is not State.QUICK_STOP_ACTIVE else CMD_QUICK_STOP
             return self.controlword
         # goal 'enabled': one step of the sequence; time each step from when its command was first sent
-        cw = CW_DISABLE_VOLTAGE if s is None or s is State.NOT_READY_TO_SWITCH_ON else self.NEXT[s]
+        cw = CMD_DISABLE_VOLTAGE if s is None or s is State.NOT_READY_TO_SWITCH_ON else self.NEXT[s]
         key = (s, cw)
         if s is State.OPERATION_ENABLED:
             self._step_key = None

@@ -21,10 +21,10 @@ from services.gateway_can import canbus
 from services.gateway_can import objects as ob
 from services.gateway_can.cia402 import State, statusword
 from services.gateway_can.master import (
-    CW_ENABLE_OPERATION,
-    CW_FAULT_RESET,
-    CW_SHUTDOWN,
-    CW_SWITCH_ON,
+    CMD_ENABLE_OPERATION,
+    CMD_FAULT_RESET,
+    CMD_SHUTDOWN,
+    CMD_SWITCH_ON,
     DriveControl,
     Master,
     MasterConfig,
@@ -197,7 +197,7 @@ def test_emcy_is_a_fault_and_fault_reset_recovers(rig: tuple[Rig, Proc]) -> None
         if rail.control.enabled:
             break
     assert rail.control.enabled and not rail.control.fault
-    assert CW_FAULT_RESET in cws and cws.index(CW_FAULT_RESET) < cws.index(CW_SHUTDOWN)
+    assert CMD_FAULT_RESET in cws and cws.index(CMD_FAULT_RESET) < cws.index(CMD_SHUTDOWN)
 
 
 def test_heartbeat_loss_is_a_fault(rig: tuple[Rig, Proc]) -> None:
@@ -233,10 +233,10 @@ def _sw(state: State) -> int:
 def test_drive_control_runs_the_enable_sequence() -> None:
     c = DriveControl(step_timeout=0.5)
     c.set_goal("enabled")
-    assert c.step(_sw(State.SWITCH_ON_DISABLED), 0.0) == CW_SHUTDOWN
-    assert c.step(_sw(State.READY_TO_SWITCH_ON), 0.001) == CW_SWITCH_ON
-    assert c.step(_sw(State.SWITCHED_ON), 0.002) == CW_ENABLE_OPERATION
-    assert c.step(_sw(State.OPERATION_ENABLED), 0.003) == CW_ENABLE_OPERATION and c.enabled and not c.fault
+    assert c.step(_sw(State.SWITCH_ON_DISABLED), 0.0) == CMD_SHUTDOWN
+    assert c.step(_sw(State.READY_TO_SWITCH_ON), 0.001) == CMD_SWITCH_ON
+    assert c.step(_sw(State.SWITCHED_ON), 0.002) == CMD_ENABLE_OPERATION
+    assert c.step(_sw(State.OPERATION_ENABLED), 0.003) == CMD_ENABLE_OPERATION and c.enabled and not c.fault
 
 
 def test_drive_control_a_refused_step_is_a_fault() -> None:
@@ -244,7 +244,7 @@ def test_drive_control_a_refused_step_is_a_fault() -> None:
     c.set_goal("enabled")
     c.step(_sw(State.SWITCH_ON_DISABLED), 0.0)
     c.step(_sw(State.READY_TO_SWITCH_ON), 0.1)
-    assert c.step(_sw(State.READY_TO_SWITCH_ON), 0.5) == CW_SWITCH_ON and not c.fault
+    assert c.step(_sw(State.READY_TO_SWITCH_ON), 0.5) == CMD_SWITCH_ON and not c.fault
     c.step(_sw(State.READY_TO_SWITCH_ON), 0.61)
     assert c.fault.startswith("enable refused: still ready_to_switch_on")
 
@@ -258,9 +258,9 @@ def test_drive_control_quick_stop_and_fault_reset_edge() -> None:
     c.reset()
     assert not c.fault
     cws = [c.step(_sw(State.FAULT), 0.001 * k) for k in range(3)]
-    assert cws == [CW_FAULT_RESET] * 3       # after 0x00: a rising edge of bit 7, held until it acts
+    assert cws == [CMD_FAULT_RESET] * 3       # after 0x00: a rising edge of bit 7, held until it acts
     c2 = DriveControl()
-    c2.controlword = CW_ENABLE_OPERATION     # a drive that faulted while enabled: 0x00 first, then the edge
+    c2.controlword = CMD_ENABLE_OPERATION     # a drive that faulted while enabled: 0x00 first, then the edge
     c2.reset()
-    assert [c2.step(_sw(State.FAULT), 0.0) for _ in range(2)] == [0x00, CW_FAULT_RESET]
-    assert c.step(_sw(State.SWITCH_ON_DISABLED), 0.01) == CW_SHUTDOWN
+    assert [c2.step(_sw(State.FAULT), 0.0) for _ in range(2)] == [0x00, CMD_FAULT_RESET]
+    assert c.step(_sw(State.SWITCH_ON_DISABLED), 0.01) == CMD_SHUTDOWN
