@@ -20,14 +20,15 @@ from benchmarks.common import Child, Report, Row, free_port, module_argv, no_rep
 from services.common.bus import BusOptions, Node, query_one
 from services.common.loop import RateLoop
 from services.common.messages import DrivesState, PlatformSetpoint, Status
-from services.gateway_can import kalman, plant
+from services.gateway_can import kalman
 from services.gateway_can.master import pdo_costs
+from services.platform import plant
 
 NAME = "drives"
 
 
 def _kalman_us(n: int) -> float:
-    from services.gateway_can.node import TORQUE_MODEL_SIGMA
+    from services.gateway_can.gateway import TORQUE_MODEL_SIGMA
 
     rp, _, _ = plant.load_platform()
     apt = plant.torque_to_accel(rp)
@@ -63,7 +64,7 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
     can = ["--can-port", str(cport)]
     report("starting drives and gateway")
     with Node("bench", BusOptions(listen=(ep,), connect=())) as node, \
-            Child(module_argv("services.gateway_can.drives", *can, "--connect", ep), "drives"), \
+            Child(module_argv("services.drives", *can, "--connect", ep), "drives"), \
             Child(module_argv("services.gateway_can", *can, "--connect", ep), "gateway_can"):
         cond = threading.Condition()
         states: list[DrivesState] = []

@@ -1,1 +1,1 @@
-"""CANopen CiA 402 gateway, drive emulator, plant models, safety envelope, Kalman feedback and cabin frames."""
+"""CANopen CiA 402 gateway: the master, the gateway core, the safety envelope, Kalman feedback and the cabin DBC."""

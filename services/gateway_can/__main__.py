@@ -10,14 +10,17 @@ from pathlib import Path
 
 import can
 
+from services.common import canbus
 from services.common.bus import Node
 from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, run_service
 from services.common.params import CONFIG_DIR
-from services.gateway_can import canbus, plant, safety
-from services.gateway_can import objects as ob
+from services.drives import objects as ob
+from services.gateway_can import safety
 from services.gateway_can.cabin import CabinDecoder, load_dbc
+from services.gateway_can.gateway import Gateway, GatewayOptions
 from services.gateway_can.master import Master, MasterConfig
-from services.gateway_can.node import Gateway, GatewayOptions, run_node
+from services.gateway_can.node import run_node
+from services.platform import plant
 
 
 def parser(prog: str = "minisim-gateway-can") -> Parser:

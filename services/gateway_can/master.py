@@ -1,12 +1,13 @@
 """The CANopen master of the gateway (no Zenoh): boot-up, PDO configuration, CiA 402 supervision, SYNC cycle.
 
-Built on the ``canopen`` package over a python-can bus (:func:`services.gateway_can.canbus.open_bus`): one
+Built on the ``canopen`` package over a python-can bus (:func:`services.common.canbus.open_bus`): one
 ``canopen.Network`` on the bus and one ``RemoteNode`` per axis from ``config/drives/<axis>.eds`` (node ids 1 rail,
 2 seat, 3 wheel).
 
 Boot-up of one node (:meth:`Master.configure`, CiA 301 §7.3 "network management" and §7.5.2 "PDO"):
 
-1. wait for its boot-up message or a heartbeat (``--boot-timeout``; silence → :class:`MasterError`);
+1. its boot-up message or a heartbeat within the consumer timeout, else wait for one (``--boot-timeout``;
+   silence → :class:`MasterError`);
 2. NMT "enter pre-operational" (PDO configuration is a pre-operational job), SDO uploads of the device type
    0x1000 (must be CiA 402, 0x0192 in the low 16 bits) and the identity 0x1018;
 3. the scale objects 0x608F/0x6091/0x6092/0x6075/0x6076 by SDO → :class:`objects.AxisScale`;
@@ -14,7 +15,7 @@ Boot-up of one node (:meth:`Master.configure`, CiA 301 §7.3 "network management
    COB-ID bit 31, sub-index 0 of the mapping to 0, the entries, sub-index 0 to the count, then the COB-ID with bit
    31 cleared), transmission type 1 (synchronous, every SYNC); read back and checked;
 5. modes of operation 0x6060 (8 CSP rail/seat, 10 CST wheel), checked in 0x6061; producer heartbeat 0x1017;
-6. NMT start (operational).
+6. NMT start (operational), sent with the next cycle's frames, before its SYNC (:meth:`Master.cycle`).
 
 The CiA 402 enable sequence runs in the cyclic path, by the controlword in the RPDO, with the statusword from the
 TPDO checked at each step (:class:`DriveControl`): shutdown 0x06 → Ready to switch on, switch on 0x07 → Switched
@@ -26,14 +27,17 @@ or target torque in ‰ of the rated torque) then the SYNC (COB-ID 0x80, no data
 that SYNC and answer with TPDO1 (statusword, position, torque) and TPDO2 (velocity), decoded into the latest
 :class:`Feedback` per axis, tagged with the number of the SYNC they answer (the SYNC count when received).
 
-One thread, no ``can.Notifier``: the cyclic thread drains the bus at the start of each cycle (:meth:`Master.poll`)
-and hands the frames to canopen (SDO responses, heartbeats, EMCY) and to the TPDO decoders. Measured first with
-canopen's Notifier thread: on udp_multicast every frame we send comes back to our own socket, so each
-``bus.send`` woke the receive thread, which took the GIL from the cyclic thread — about 100 µs per send and a
-cycle body of 450–950 µs at 1 kHz on 2 CPUs, with hundreds of missed SYNCs; draining in the cyclic thread costs
-a few µs per frame and leaves no thread to hand the GIL to. Heartbeats are time-stamped when drained, i.e. after
-any stall of the gateway itself, so its own stalls are never mistaken for a silent node. SDO transfers (boot-up,
-in a worker thread) get their responses from the same poll, within one cycle.
+Frames in and out are the caller's (the gateway core is stepped with them, see gateway.py): :meth:`Master.feed`
+hands received frames to canopen (SDO responses, heartbeats, EMCY: ``Network.notify``) and to the TPDO decoders;
+:meth:`Master.cycle` returns the cyclic frames to send, in order — an NMT start of a node that finished its
+boot-up, the RPDOs, the SYNC — so a node started by a boot-up in a worker thread answers exactly the first SYNC
+sent after it, with no lock between the two threads. SDO transfers (boot-up, in a worker thread) go out through
+canopen's network directly and get their responses from the next :meth:`feed`, within one cycle. No
+``can.Notifier``: measured with canopen's Notifier thread on udp_multicast, every frame we sent came back to our
+own socket and woke the receive thread, which took the GIL from the cyclic thread (cycle bodies of 450–950 µs at
+1 kHz on 2 CPUs). :meth:`poll` drains the bus through python-can's public ``recv``. Heartbeats are time-stamped
+with the master's clock when fed, i.e. after any stall of the gateway itself, so its own stalls are never
+mistaken for a silent node.
 
 PDO frames are packed/unpacked with ``struct`` from the mapping this master wrote and sent with ``bus.send``;
 TPDOs are received with ``network.subscribe`` on their COB-IDs. canopen's generic PDO objects (``node.rpdo[1]
@@ -50,23 +54,21 @@ is not one).
 from __future__ import annotations
 
 import math
-import socket
 import struct
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
 import can
 import canopen
-import msgpack  # type: ignore[import-untyped]
-from can.interfaces.udp_multicast import UdpMulticastBus
 from canopen.emcy import EmcyError
 
-from services.gateway_can import objects as ob
-from services.gateway_can.cia402 import State, state_of_statusword
+from services.common.canbus import drain, frame_bits
+from services.drives import objects as ob
+from services.drives.cia402 import State, state_of_statusword
 
 SYNC_COB_ID = 0x80
 SYNC_COUNTER_OVERFLOW = 240   # CiA 301 0x1019: the SYNC carries a counter 1..240
@@ -278,8 +280,8 @@ class MasterConfig:
     axes: tuple[str, ...] = ob.AXES
     node_ids: Mapping[str, int] = field(default_factory=lambda: dict(ob.NODE_IDS))
     eds_dir: str | Path | None = None
-    heartbeat_ms: int = 10
-    """Producer heartbeat time written to 0x1017 of every drive [ms]."""
+    heartbeat_ms: int = 20
+    """Producer heartbeat time written to 0x1017 of every drive [ms] (the CLI's --heartbeat-ms default)."""
     heartbeat_factor: float = 5.0
     # 3 periods (60 ms at 20 ms) was seen to lapse in CI on a loaded 2-CPU machine while the drives were healthy:
     # the emulator's heartbeat thread was not scheduled for 60 ms. 5 periods: a dead drive is seen within 100 ms.
@@ -299,21 +301,25 @@ class Master:
     """CANopen master of the three drives on ``bus`` (which it does not close: the caller opened it)."""
 
     def __init__(self, bus: can.BusABC, cfg: MasterConfig | None = None,
-                 listeners: Sequence[can.Listener] = ()) -> None:
+                 listeners: Sequence[can.Listener] = (), clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg or MasterConfig()
         self.bus = bus
+        self.clock = clock
+        """Time of the heartbeat consumer [s]: monotonic, or a fake clock in lock-step."""
         self.network = canopen.Network(bus)
         self.sync_count = 0
         self.tx_frames = 0
         self.tx_bits = 0
         self.rx_frames = 0
         self.rx_bits = 0
-        self._lock = threading.Lock()
+        self._start: list[AxisLink] = []
+        """Nodes whose boot-up is done, to be started (NMT) in the next cycle's frames, before its SYNC."""
+        self._start_lock = threading.Lock()
         self._on_fault: Callable[[str, str], None] | None = None
         # SYNC with the CiA 301 synchronous counter (1..240, wrapping): a drive can tell a lost SYNC from a late one
         self._sync_msgs = [can.Message(arbitration_id=SYNC_COB_ID, data=bytes([k]), is_extended_id=False)
                            for k in range(1, SYNC_COUNTER_OVERFLOW + 1)]
-        self._sync_bits = _frame_bits(1)
+        self._sync_bits = frame_bits(1)
         self.links: dict[str, AxisLink] = {}
         for name in self.cfg.axes:
             nid = self.cfg.node_ids[name]
@@ -328,14 +334,8 @@ class Master:
             node.emcy.add_callback(self._emcy_cb(link))
             self.network.subscribe(ob.PDO_BASES[ob.TPDO1_COMM] + nid, self._tpdo1_cb(link))
             self.network.subscribe(ob.PDO_BASES[ob.TPDO2_COMM] + nid, self._tpdo2_cb(link))
-        # no can.Notifier: the cyclic thread drains the bus itself (poll), see the module docstring
+        # no can.Notifier: the cyclic thread feeds the frames itself (feed), see the module docstring
         self.listeners: list[Any] = [*self.network.listeners, _Counter(self), *listeners]
-        self._extra = list(listeners)
-        self._own = _own_ids(self)
-        # udp_multicast: read the socket directly (no can.Message per frame; measured: 10 frames per cycle cost
-        # ~105 µs through bus.recv, ~35 µs this way). Any other bus goes through bus.recv.
-        mc = getattr(bus, "_multicast", None) if isinstance(bus, UdpMulticastBus) else None
-        self._sock: socket.socket | None = getattr(mc, "_socket", None)
         self.malformed_rx = 0
         self._poller: threading.Thread | None = None
         self._poller_stop = threading.Event()
@@ -344,7 +344,7 @@ class Master:
 
     def _heartbeat_cb(self, link: AxisLink) -> Callable[[int], None]:
         def cb(state: int) -> None:
-            link.heartbeat_t = time.monotonic()
+            link.heartbeat_t = self.clock()
             if state == NMT_BOOTUP and link.configured:
                 self._fault(link, "node rebooted (boot-up message while running)")
                 link.configured = False
@@ -409,9 +409,13 @@ class Master:
         link.needs_boot = True
         link._tp1 = link._tp2 = None
         link._pending = []
-        link.booted.clear()                    # a heartbeat from now on: the node is there
-        if not self.wait_boot(name, boot_timeout):
-            raise MasterError(f"{name} (node {link.node_id}): no boot-up or heartbeat within {boot_timeout:g} s")
+        # the node is there if heard from within the consumer timeout (its boot-up message or a heartbeat);
+        # otherwise wait for a fresh sign of life
+        if self.clock() - link.heartbeat_t > self.cfg.heartbeat_timeout:
+            link.booted.clear()
+            if not self.wait_boot(name, boot_timeout):
+                raise MasterError(f"{name} (node {link.node_id}): no boot-up or heartbeat within "
+                                  f"{boot_timeout:g} s")
         node = link.node
         try:
             node.nmt.send_command(0x80)        # enter pre-operational
@@ -442,15 +446,12 @@ class Master:
             raise
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError, ob.PdoMappingError, can.CanError) as exc:
             raise MasterError(f"{name} (node {link.node_id}): SDO failure: {exc}") from None
-        link.heartbeat_t = time.monotonic()
+        link.heartbeat_t = self.clock()
         link.fault = ""
         link.control = DriveControl(self.cfg.step_timeout)
-        with self._lock:                       # no SYNC in between: the next one is the first it answers
-            node.nmt.send_command(0x01)        # start remote node (operational)
-            link.first_sync = self.sync_count + 1
-            link.samples = 0
         link.needs_boot = False
-        link.configured = True
+        with self._start_lock:                 # NMT start goes out with the next cycle (see cycle)
+            self._start.append(link)
 
     @staticmethod
     def _map_pdo(node: canopen.RemoteNode, comm: int, mapi: int, entries: Sequence[ob.Mapped]) -> str:
@@ -477,24 +478,11 @@ class Master:
 
     # --- receiving ---
 
-    def poll(self, max_frames: int = 10_000) -> int:
-        """Hand every frame waiting on the bus to canopen and the listeners (without blocking); returns how many.
-
-        Called at the start of every cycle by the cyclic thread (no receive thread: see the module docstring).
-        """
-        if self._sock is not None:
-            return self._poll_udp(self._sock, max_frames)
+    def feed(self, frames: Iterable[can.Message]) -> int:
+        """Hand received frames to canopen and the listeners (never raises); returns how many."""
         n = 0
-        bus = self.bus
         listeners = self.listeners
-        while n < max_frames:
-            try:
-                msg = bus.recv(0.0)
-            except (can.CanError, OSError, ValueError):
-                self.malformed_rx += 1      # an undecodable datagram: counted, never stops the gateway
-                continue
-            if msg is None:
-                break
+        for msg in frames:
             n += 1
             for lst in listeners:
                 try:
@@ -503,51 +491,11 @@ class Master:
                     self.malformed_rx += 1
         return n
 
-    def _poll_udp(self, sock: socket.socket, max_frames: int) -> int:
-        """:meth:`poll` for python-can's udp_multicast: its datagrams are msgpack'd frames (python-can's
-        ``udp_multicast.utils.pack_message``), decoded here without building a can.Message, except for frames no
-        canopen subscriber takes (those go to the extra listeners, e.g. the cabin decoder)."""
-        n = 0
-        now = time.time()
-        subs = self.network.subscribers
-        own = self._own
-        extra = self._extra
-        while n < max_frames:
-            try:
-                raw = sock.recv(4096, socket.MSG_DONTWAIT)
-            except BlockingIOError:
-                break
-            except OSError:
-                self.malformed_rx += 1
-                break
-            n += 1
-            try:
-                d = msgpack.unpackb(raw, raw=False)
-                cid = int(d["arbitration_id"])
-                data = bytearray(d["data"])
-            except Exception:
-                self.malformed_rx += 1
-                continue
-            if cid in own or d.get("is_fd"):
-                continue
-            self.rx_frames += 1
-            self.rx_bits += _frame_bits(min(len(data), 8))
-            plain = not (d.get("is_extended_id") or d.get("is_remote_frame") or d.get("is_error_frame"))
-            cbs = subs.get(cid) if plain else None
-            try:
-                if cbs:
-                    for cb in cbs:
-                        cb(cid, data, now)
-                elif extra:
-                    msg = can.Message(timestamp=now, arbitration_id=cid, data=bytes(data), dlc=len(data),
-                                      is_extended_id=bool(d.get("is_extended_id")),
-                                      is_remote_frame=bool(d.get("is_remote_frame")),
-                                      is_error_frame=bool(d.get("is_error_frame")), check=False)
-                    for lst in extra:
-                        lst.on_message_received(msg)
-            except Exception:               # a callback must not stop the cycle
-                self.malformed_rx += 1
-        return n
+    def poll(self, max_frames: int = 10_000) -> int:
+        """Drain the bus (``bus.recv``, without blocking) into :meth:`feed`; returns how many frames."""
+        frames, errors = drain(self.bus, max_frames)
+        self.malformed_rx += errors          # an undecodable datagram: counted, never stops the gateway
+        return self.feed(frames)
 
     def start_poller(self, period: float = 0.0005) -> None:
         """Poll from a thread of its own (for use without a cyclic loop: boot-up before it, tests)."""
@@ -570,32 +518,43 @@ class Master:
 
     # --- cyclic path ---
 
-    def cycle(self, commands: Mapping[str, tuple[int, float]]) -> int:
-        """Send the RPDO of every axis in ``commands`` (controlword, target in SI: m/rad or N·m for CST), then
-        SYNC; returns the number of this SYNC. Axes not configured are skipped."""
+    def cycle(self, commands: Mapping[str, tuple[int, float]]) -> list[can.Message]:
+        """The frames of one cycle, in the order to send them: NMT start of the nodes whose boot-up is done
+        (they answer this cycle's SYNC first), the RPDO of every configured axis in ``commands`` (controlword,
+        target in SI: m/rad, or N·m for CST), then the SYNC (CiA 301 counter 1..240). :attr:`sync_count` is
+        the number of this SYNC."""
+        frames: list[can.Message] = []
         bits = 0
-        n = 0
-        with self._lock:
-            for name, (cw, target) in commands.items():
-                link = self.links[name]
-                if not link.configured:
-                    continue
-                sc = link.scale
-                raw = sc.torque_to_permille(target) if link.mode == ob.MODE_CST else _sat32(sc.to_increments(target))
-                data = link.rpdo.pack(cw & 0xFFFF, raw)
-                self.bus.send(can.Message(arbitration_id=ob.PDO_BASES[ob.RPDO1_COMM] + link.node_id, data=data,
+        if self._start:
+            with self._start_lock:
+                start, self._start = self._start, []
+            for link in start:
+                frames.append(can.Message(arbitration_id=0x000, data=bytes([0x01, link.node_id]),
                                           is_extended_id=False))
-                bits += _frame_bits(len(data))
-                n += 1
-            self.sync_count += 1
-            self.bus.send(self._sync_msgs[(self.sync_count - 1) % SYNC_COUNTER_OVERFLOW])
-        self.tx_frames += n + 1
+                bits += frame_bits(2)
+                link.first_sync = self.sync_count + 1
+                link.samples = 0
+                link._pending = []
+                link.configured = True
+        for name, (cw, target) in commands.items():
+            link = self.links[name]
+            if not link.configured:
+                continue
+            sc = link.scale
+            raw = sc.torque_to_permille(target) if link.mode == ob.MODE_CST else _sat32(sc.to_increments(target))
+            data = link.rpdo.pack(cw & 0xFFFF, raw)
+            frames.append(can.Message(arbitration_id=ob.PDO_BASES[ob.RPDO1_COMM] + link.node_id, data=data,
+                                      is_extended_id=False))
+            bits += frame_bits(len(data))
+        self.sync_count += 1
+        frames.append(self._sync_msgs[(self.sync_count - 1) % SYNC_COUNTER_OVERFLOW])
+        self.tx_frames += len(frames)
         self.tx_bits += bits + self._sync_bits
-        return self.sync_count
+        return frames
 
     def check_heartbeats(self, now: float | None = None) -> None:
         """Mark configured axes whose heartbeat is older than the consumer timeout as faulted."""
-        t = time.monotonic() if now is None else now
+        t = self.clock() if now is None else now
         limit = self.cfg.heartbeat_timeout
         for link in self.links.values():
             if link.configured and not link.needs_boot and t - link.heartbeat_t > limit:
@@ -603,10 +562,6 @@ class Master:
                 silent = (t - link.heartbeat_t) * 1e3
                 self._fault(link, f"heartbeat lost: node {link.node_id} silent for {silent:.0f} ms "
                                   f"(> {limit * 1e3:.0f} ms)")
-
-    def stop_node(self, name: str) -> None:
-        """NMT stop (the drive stops its PDOs; used after a fault once the axis is at rest)."""
-        self.links[name].node.nmt.send_command(0x02)
 
     def close(self) -> None:
         """Stop the poller, if any (the bus stays open: its owner shuts it down)."""
@@ -634,18 +589,7 @@ class _Counter(can.Listener):
         if msg.arbitration_id in self.own:
             return
         self.m.rx_frames += 1
-        self.m.rx_bits += _frame_bits(msg.dlc)
-
-
-_BITS = [0] * 9
-
-
-def _frame_bits(dlc: int) -> int:
-    b = _BITS[dlc]
-    if not b:
-        from services.gateway_can.canbus import frame_bits
-        b = _BITS[dlc] = frame_bits(dlc)
-    return b
+        self.m.rx_bits += frame_bits(min(msg.dlc, 8))
 
 
 def _sat32(v: int) -> int:

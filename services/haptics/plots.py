@@ -3,7 +3,7 @@ vehicle model, released at 60 km/h with 30° of wheel angle.
 
 Closed loop at 1 kHz, the way the live system runs it (one sample of delay on every hop)::
 
-    plant (services.gateway_can.plant, [wheel] of config/platform.toml): current demand = τ/k_t, load = hand torque
+    plant (services.platform.plant, [wheel] of config/platform.toml): current demand = τ/k_t, load = hand torque
     vehicle (services.vehicle.model): steer = measured wheel angle → aligning moment, speed
     controller (services.haptics.controller): wheel angle/velocity, aligning moment, speed → τ
 
@@ -49,7 +49,7 @@ class WheelReturn:
 def simulate_wheel_return(p: HapticsParams | None = None, *, speed_kmh: float = 60.0, angle_deg: float = 30.0,
                           release_s: float = 3.0, duration_s: float = 7.0) -> WheelReturn:
     """Run the experiment (deterministic; ≈ 1 s of CPU for 7 s simulated)."""
-    from services.gateway_can import plant
+    from services.platform import plant
     from services.vehicle import model as car
 
     p = p or ctl.load_haptics_params()

@@ -33,7 +33,7 @@ class ServiceSpec:
 
 
 SERVICES: tuple[ServiceSpec, ...] = (
-    ServiceSpec("drives", "services.gateway_can.drives", "minisim-drives", "CiA 402 drive emulator"),
+    ServiceSpec("drives", "services.drives", "minisim-drives", "CiA 402 drive emulator"),
     ServiceSpec("gateway_can", "services.gateway_can", "minisim-gateway-can", "CANopen master + safety envelope"),
     ServiceSpec("traffic", "services.traffic", "minisim-traffic", "SUMO traffic world"),
     ServiceSpec("vehicle", "services.vehicle", "minisim-vehicle", "vehicle dynamics, 1 kHz master clock"),

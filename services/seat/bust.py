@@ -35,7 +35,7 @@ Checks and corrections of the printed equations (seed 000_daa77c823780d990):
   The appendix's φ = −π/6 puts G 30° behind the vertical through the axis.
 
 Parameters of the whole seat are the plant's, config/platform.toml [seat] (J_t, m_t, ρ, φ, g; one source of
-truth with services/gateway_can/plant.py); those of the seat back alone are in config/seat.toml [back].
+truth with services/platform/plant.py); those of the seat back alone are in config/seat.toml [back].
 Everything here is pure: floats or numpy arrays in, same out.
 """
 
@@ -154,10 +154,10 @@ def _seat_table(path: str | Path) -> dict[str, Any]:
 def seat_bust(platform: str | Path | None = None, head_radius: float = 0.95) -> BustParams:
     """The whole seat's bust from the plant's parameters, ``config/platform.toml`` [seat] (J_t, m_t, rho, phi, g).
 
-    Read through services.gateway_can.plant.SeatParams (read-only), so the seat cueing and the emulated
+    Read through services.platform.plant.SeatParams (read-only), so the seat cueing and the emulated
     drive use the same numbers.
     """
-    from services.gateway_can.plant import SeatParams
+    from services.platform.plant import SeatParams
 
     path = PLATFORM_CONFIG if platform is None else Path(platform)
     sp = load_params(SeatParams, path, table="seat")

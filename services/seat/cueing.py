@@ -32,7 +32,7 @@ Stages:
    * input clipped at ±INPUT_LIMIT_MPS2 (2 g, beyond any car manoeuvre) so the figures stay finite on any input.
 3. **Limits** — θ_max = ±10° (§II.B.2), rate ≤ 20 °/s (the gateway's seat axis limit), acceleration ≤ 0.127 g at
    the vestibule 0.95 m = 1.311 rad/s² (§II.B.2, the RX320's continuous figure; the plant needs 6.9 A for it,
-   services/gateway_can/plant.py). The condition's ``seat`` flag: off → every limit 0, the seat stays still.
+   services/platform/plant.py). The condition's ``seat`` flag: off → every limit 0, the seat stays still.
 4. **Combined cue** (Fig. 16) — the bust is subjected at the same time to the platform's acceleration and to
    the seat's linear acceleration at the vestibule, −r·θ̈, in the opposite direction: bust_cue = a_p − r·θ̈
    (bust.combined_cue). The same combination in the car is bust_ref = ax − r·c·ax (bust.car_reference): the

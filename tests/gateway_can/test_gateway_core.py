@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from services.gateway_can import safety
-from services.gateway_can.node import SetpointInput
+from services.gateway_can.gateway import SetpointInput
 
 DT = 0.001
 

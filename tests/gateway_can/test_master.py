@@ -1,197 +1,156 @@
-"""The gateway's CANopen master against ``minisim-drives`` in its own process over udp_multicast.
+"""The gateway's CANopen master against the drive emulator, in lock-step over python-can's virtual bus.
 
-Each test uses a UDP port of its own. The cyclic path is run in lock-step here: one RPDO set + SYNC, then wait
-(on a condition the received frames notify) until every axis's TPDO answering that SYNC is in. Nothing asserts
-wall time; timeouts only bound the waits.
+The boot-up's SDO transfers run in canopen's client (a worker thread) while the test serves the bus with the clock
+stopped (:class:`~services.cosim.drive_chain.DriveChain`); the cyclic path is stepped SYNC by SYNC by hand: the
+controlwords of :class:`DriveControl`, the RPDOs and the SYNC from :meth:`Master.cycle`, the drives' answer
+before the next cycle. Deterministic: no sleeps, no wall clock.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import sys
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
-import can
 import pytest
 
-from services.gateway_can import canbus
-from services.gateway_can import objects as ob
-from services.gateway_can.cia402 import State, statusword
+from services.cosim.drive_chain import DriveChain
+from services.drives import objects as ob
+from services.drives.cia402 import State, statusword
 from services.gateway_can.master import (
     CMD_ENABLE_OPERATION,
     CMD_FAULT_RESET,
     CMD_SHUTDOWN,
     CMD_SWITCH_ON,
     DriveControl,
-    Master,
     MasterConfig,
     MasterError,
     emcy_text,
 )
-from tests.conftest import Proc, free_port
-
-WAIT = 30.0
-
-
-class _Notify(can.Listener):
-    def __init__(self, cond: threading.Condition) -> None:
-        self.cond = cond
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self.cond:
-            self.cond.notify_all()
 
 
 class Rig:
-    """The master on the test's port (with a poller thread) and helpers to run it in lock-step."""
+    """The master and the drives of a :class:`DriveChain`, the cycle driven by the test (not the gateway)."""
 
-    def __init__(self, port: int, cfg: MasterConfig | None = None) -> None:
-        self.opts = canbus.CanOptions(port=port)
-        self.bus = canbus.open_bus(self.opts)
-        self.cond = threading.Condition()
-        # the udp_multicast fast path hands only frames no canopen subscriber takes to extra listeners: notify
-        # from the TPDO decoders too, by polling in our own thread and notifying after each poll
-        self.m = Master(self.bus, cfg)
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._poll, daemon=True)
-        self._t.start()
+    def __init__(self, chain: DriveChain) -> None:
+        self.c = chain
+        self.m = chain.master
 
-    def _poll(self) -> None:
-        while not self._stop.wait(0.0002):
-            if self.m.poll():
-                with self.cond:
-                    self.cond.notify_all()
+    def configure(self, name: str, timeout: float = 5.0) -> None:
+        self.c.call(lambda: self.m.configure(name, timeout))
 
-    def wait_for(self, pred: Callable[[], bool], timeout: float = WAIT) -> bool:
-        with self.cond:
-            return self.cond.wait_for(pred, timeout)
-
-    def step(self, targets: dict[str, float] | None = None, now: float = 0.0) -> int:
-        """One cycle: the DriveControl controlwords + targets (default: hold the actual position), SYNC, and wait
-        until every configured axis's TPDO of that SYNC has arrived."""
+    def step(self, targets: dict[str, float] | None = None) -> int:
+        """One cycle: DriveControl's controlwords + targets (default: hold the actual position), SYNC; the drives
+        answer at once, so the next cycle sees the TPDOs of this SYNC."""
+        c = self.c
+        c.k += 1
+        c.drives.tick(c.t)
+        self.m.feed(c._from_drives())
         cmds = {}
         for name, link in self.m.links.items():
             fb = link.feedback()
-            cw = link.control.step(fb.statusword if fb else None, now)
+            cw = link.control.step(fb.statusword if fb else None, c.t)
             default = fb.position if fb is not None and link.mode == ob.MODE_CSP else 0.0
             cmds[name] = (cw, (targets or {}).get(name, default))
-        k = self.m.cycle(cmds)
-        live = [lk for lk in self.m.links.values() if lk.configured]
-        assert self.wait_for(lambda: all((fb := lk.feedback()) is not None and fb.cycle >= k for lk in live)), \
-            f"no TPDO answering SYNC {k}"
-        return k
-
-    def close(self) -> None:
-        self._stop.set()
-        self._t.join(5)
-        self.m.close()
-        self.bus.shutdown()
-
-
-def drives(port: int, *args: str) -> Proc:
-    return Proc([sys.executable, "-m", "services.gateway_can.drives", "--no-zenoh", "--can-port", str(port), *args])
+        for f in self.m.cycle(cmds):
+            c.gw_bus.send(f)
+        c.drives.pump()
+        self.m.feed(c._from_drives())
+        return self.m.sync_count
 
 
 @pytest.fixture
-def rig(procs: list[Proc]) -> Iterator[tuple[Rig, Proc]]:
-    port = free_port()
-    p = drives(port)
-    procs.append(p)
-    r = Rig(port)
-    try:
-        yield r, p
-    finally:
-        r.close()
+def rig() -> Iterator[Rig]:
+    with DriveChain() as c:
+        c.master.feed(c._from_drives())       # the boot-up messages
+        yield Rig(c)
 
 
-def test_boot_maps_pdos_and_enables(rig: tuple[Rig, Proc]) -> None:
-    r, _ = rig
+def test_boot_maps_pdos_starts_the_node_with_the_next_sync_and_enables(rig: Rig) -> None:
+    r = rig
     for name in ob.AXES:
-        r.m.configure(name, WAIT)
+        r.configure(name)
+    for link in r.m.links.values():
+        assert not link.configured and not link.fault and not link.needs_boot   # started with the next cycle
+    k = r.step()
+    assert k == 1
     for name, link in r.m.links.items():
-        assert link.configured and not link.fault
+        assert link.configured and link.first_sync == 1
+        fb = link.feedback()
+        assert fb is not None and fb.cycle == 1                     # the TPDO answering exactly SYNC 1
+        assert len(link.take_samples()) == 1 and link.feedback_sync == 1
         assert link.identity[1] in (0x620, 0x320) or link.identity[1] > 0     # product code from 0x1018:2
         # the mapping read back by SDO is exactly the contract's, every PDO valid and synchronous
-        read = r.m.read_mapping(name)
+        read = r.c.call(lambda n=name: r.m.read_mapping(n))  # type: ignore[misc]
         assert read[ob.RPDO1_MAP].entries == ob.default_rpdo1(name)
         assert read[ob.TPDO1_MAP].entries == ob.TPDO1_DEFAULT
         assert read[ob.TPDO2_MAP].entries == ob.TPDO2_DEFAULT
         assert all(lay.valid and lay.transmission_type == 1 for lay in read.values())
         assert read[ob.RPDO1_MAP].can_id == 0x200 + link.node_id
-        assert int(link.node.sdo[ob.MODES_DISPLAY].raw) == ob.AXIS_MODES[name]
-        assert int(link.node.sdo[ob.PRODUCER_HEARTBEAT].raw) == r.m.cfg.heartbeat_ms
+        assert r.c.axes[name].mode_selected == ob.AXIS_MODES[name]
+        assert r.c.drives.by_id[link.node_id].heartbeat_ms == r.m.cfg.heartbeat_ms
     assert r.m.links["rail"].scale.per_increment == pytest.approx(0.025 / 4096)
     for link in r.m.links.values():
         link.control.set_goal("enabled")
     seen: dict[str, list[State | None]] = {n: [] for n in ob.AXES}
-    for _ in range(50):
+    for _ in range(5):
         r.step()
         for n, link in r.m.links.items():
             if not seen[n] or seen[n][-1] is not link.control.state:
                 seen[n].append(link.control.state)
-        if all(link.control.enabled for link in r.m.links.values()):
-            break
     for n, link in r.m.links.items():
-        assert link.control.enabled, (n, seen[n], link.control.fault)
-        # the sequence went through the profile's states in order (shutdown → switch on → enable operation)
-        assert seen[n][-3:] == [State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED], seen[n]
-    # CSP: a target 1 mm ahead moves the rail there
+        # one SYNC per step of the sequence, through the profile's states in order (the first cycle's shutdown
+        # 0x06, sent while the goal was still 'disabled', had already brought it to Ready to switch on)
+        assert seen[n] == [State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED], seen[n]
+        assert link.control.enabled
+    # CSP: a target 1 mm ahead moves the rail there (the drive's own interpolation and loops)
     x0 = r.m.links["rail"].feedback().position  # type: ignore[union-attr]
     for _ in range(300):
         r.step({"rail": x0 + 0.001})
     fb = r.m.links["rail"].feedback()
     assert fb is not None and fb.position == pytest.approx(x0 + 0.001, abs=5e-5)
-    assert r.m.tx_frames > 0 and r.m.rx_frames > 0
+    assert r.m.tx_frames > 0 and r.m.rx_frames > 0 and r.m.malformed_rx == 0
+    assert r.c.drives.counters.syncs == r.m.sync_count and r.c.drives.counters.syncs_lost == 0
 
 
-def test_a_node_that_does_not_exist_is_refused(procs: list[Proc]) -> None:
-    port = free_port()
-    procs.append(drives(port, "--axes", "rail,seat"))            # no wheel on the bus
-    r = Rig(port)
-    try:
-        r.m.configure("rail", WAIT)
+def test_a_node_that_does_not_exist_is_refused() -> None:
+    with DriveChain(drive_names=("rail", "seat")) as c:           # no wheel on the bus
+        c.master.feed(c._from_drives())
+        r = Rig(c)
+        r.configure("rail")
         with pytest.raises(MasterError, match=r"wheel.*no boot-up or heartbeat"):
-            r.m.configure("wheel", 0.5)
+            r.configure("wheel", 0.2)
         assert not r.m.links["wheel"].configured
-    finally:
-        r.close()
 
 
-def test_emcy_is_a_fault_and_fault_reset_recovers(rig: tuple[Rig, Proc]) -> None:
-    r, _ = rig
-    r.m.configure("rail", WAIT)
+def test_emcy_is_a_fault_and_fault_reset_recovers(rig: Rig) -> None:
+    r = rig
+    r.configure("rail")
     rail = r.m.links["rail"]
     faults: list[tuple[str, str]] = []
     r.m.on_fault(lambda axis, text: faults.append((axis, text)))
     rail.control.set_goal("enabled")
-    for _ in range(100):
+    for _ in range(5):
         r.step()
-        if rail.control.enabled:
-            break
     assert rail.control.enabled
     # a following-error window of 1 increment and a target 10 mm away: the drive faults with EMCY 0x8611
-    rail.node.sdo[ob.FOLLOWING_ERROR_WINDOW].raw = 1
+    r.c.axes["rail"].write(ob.FOLLOWING_ERROR_WINDOW, 0, 1)
     x0 = rail.feedback().position  # type: ignore[union-attr]
     for _ in range(200):
         r.step({"rail": x0 + 0.01})
         if rail.fault:
             break
     assert rail.fault == emcy_text(ob.EMCY_FOLLOWING_ERROR, ob.ERR_REG_GENERIC | ob.ERR_REG_MANUFACTURER)
-    assert faults and faults[0][0] == "rail" and rail.emcy_count >= 1
+    assert faults == [("rail", rail.fault)] and rail.emcy_count == 1
     for _ in range(100):
         r.step()
         if rail.control.state is State.FAULT:
             break
     assert rail.control.state is State.FAULT and rail.control.fault.startswith("drive in fault")
     # fault reset (bit 7 edge), then the enable sequence again
-    rail.node.sdo[ob.FOLLOWING_ERROR_WINDOW].raw = 0xFFFFFFFF
+    r.c.axes["rail"].write(ob.FOLLOWING_ERROR_WINDOW, 0, 0xFFFFFFFF)
     rail.fault = ""
     rail.control.reset()
     cws = []
-    for _ in range(100):
+    for _ in range(10):
         r.step()
         cws.append(rail.control.controlword)
         if rail.control.enabled:
@@ -200,26 +159,34 @@ def test_emcy_is_a_fault_and_fault_reset_recovers(rig: tuple[Rig, Proc]) -> None
     assert CMD_FAULT_RESET in cws and cws.index(CMD_FAULT_RESET) < cws.index(CMD_SHUTDOWN)
 
 
-def test_heartbeat_loss_is_a_fault(rig: tuple[Rig, Proc]) -> None:
-    r, p = rig
+def test_heartbeat_loss_is_a_fault_after_the_consumer_timeout_exactly(rig: Rig) -> None:
+    r = rig
     for name in ob.AXES:
-        r.m.configure(name, WAIT)
-    r.m.check_heartbeats()
+        r.configure(name)
+    for _ in range(50):
+        r.step()
+    r.m.check_heartbeats(r.c.t)
     assert not any(link.fault for link in r.m.links.values())
-    os.kill(p.p.pid, signal.SIGSTOP)
-    try:
-        seen = threading.Event()
-        r.m.on_fault(lambda axis, text: seen.set())
-        deadline = time.monotonic() + WAIT
-        while not seen.wait(0.005) and time.monotonic() < deadline:   # the consumer checks, every 5 ms
-            r.m.check_heartbeats()
-        assert seen.is_set()
-        assert all("heartbeat lost" in link.fault for link in r.m.links.values() if link.fault)
-        assert r.m.links["rail"].needs_boot
-    finally:
-        os.kill(p.p.pid, signal.SIGCONT)
+    r.c.drives.heartbeat_paused = True
+    t_paused = r.c.t
+    last = {n: link.heartbeat_t for n, link in r.m.links.items()}
+    lost_at: dict[str, float] = {}
+    for _ in range(200):
+        r.step()
+        r.m.check_heartbeats(r.c.t)
+        for n, link in r.m.links.items():
+            if link.fault and n not in lost_at:
+                lost_at[n] = r.c.t
+    timeout = MasterConfig().heartbeat_timeout
+    for n, link in r.m.links.items():
+        assert "heartbeat lost" in link.fault and link.needs_boot
+        # the first cycle after the last heartbeat + the consumer timeout (the clock is k·1 ms)
+        assert last[n] <= t_paused
+        assert lost_at[n] == pytest.approx(last[n] + timeout + 0.001, abs=0.0011)
     # the node is back: configuring it again clears the fault
-    r.m.configure("rail", WAIT)
+    r.c.drives.heartbeat_paused = False
+    r.configure("rail")
+    r.step()
     assert r.m.links["rail"].configured and not r.m.links["rail"].fault
 
 

@@ -1,4 +1,4 @@
-"""The controller on the emulated wheel axis (services.gateway_can.plant, [wheel] of config/platform.toml) at 1 kHz,
+"""The controller on the emulated wheel axis (services.platform.plant, [wheel] of config/platform.toml) at 1 kHz,
 motor current demand = τ/k_t: wheel return at 60 km/h coupled to the vehicle model, and bounded, passive
 behaviour under an adversarial driver (Hypothesis)."""
 
@@ -12,9 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.gateway_can import plant
 from services.haptics import controller as ctl
 from services.haptics.plots import WheelReturn, simulate_wheel_return, wheel_return_figures
+from services.platform import plant
 
 P = ctl.load_haptics_params()
 WP = plant.load_platform()[2]

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD
-from services.gateway_can.plant import load_platform
+from services.platform.plant import load_platform
 from services.seat import bust
 from services.seat.bust import BustParams
 
@@ -81,7 +81,7 @@ def test_fig16_bust_acceleration_is_opposite_and_the_bust_feels_the_difference()
 
 
 def test_the_whole_seat_uses_the_plants_parameters() -> None:
-    """One source of truth: config/platform.toml [seat] (services/gateway_can/plant.py SeatParams)."""
+    """One source of truth: config/platform.toml [seat] (services/platform/plant.py SeatParams)."""
     _, sp, _ = load_platform()
     assert (SEAT.J, SEAT.m, SEAT.rho, SEAT.phi, SEAT.g) == (sp.J_t, sp.m_t, sp.rho, sp.phi, sp.g)
     assert SEAT.head_radius == 0.95

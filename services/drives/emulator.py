@@ -45,10 +45,11 @@ from typing import NamedTuple
 import numpy as np
 from canopen import objectdictionary as cod
 
-from services.gateway_can import cia402, plant
-from services.gateway_can import objects as ob
-from services.gateway_can.cia402 import State
-from services.gateway_can.plant import PlantParams, PlantState, WheelParams
+from services.drives import cia402
+from services.drives import objects as ob
+from services.drives.cia402 import State
+from services.platform import plant
+from services.platform.plant import PlantParams, PlantState, WheelParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +143,9 @@ class DriveAxis:
         self.target_position = 0                          # [inc] 0x607A as written
         self.target_torque = 0                            # [‰] 0x6071 as written
         self.hand_torque = 0.0                            # [N·m] driver's hand on the wheel (plant load)
+        self.safe_torque_off = False
+        """The STO input is open: the power stage cannot be energised, so Switch on and Enable operation are
+        refused (the state stays, counted in ``machine.refused``), as a real drive does."""
         self.syncs = 0
         self.end_stop_hits = 0
         self.error_code = 0
@@ -275,6 +279,10 @@ class DriveAxis:
         cw &= 0xFFFF
         m = cia402.apply_controlword(self.machine, cw, self.qs_option)
         self.controlword = cw
+        if self.safe_torque_off and m.state in (State.SWITCHED_ON, State.OPERATION_ENABLED) \
+                and before not in (State.SWITCHED_ON, State.OPERATION_ENABLED):
+            self.machine = self.machine._replace(refused=self.machine.refused + 1)
+            return
         if before is State.FAULT and m.state is State.SWITCH_ON_DISABLED:      # 15: fault reset
             self.error_code = 0
             self.error_register = 0

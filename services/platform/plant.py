@@ -81,7 +81,7 @@ the current-loop gain is capped at the deadbeat gain of the sampling rate (≥ 7
 End stops: rail and seat have hard inelastic stops (position clamped at ±end_stop, velocity into the stop zeroed);
 the wheel's end of lock is a stiff spring + damper. Either sets ``end_stop`` in the state returned by the step.
 
-Capability (figures of §II.B; checked in tests/gateway_can/test_plant.py, g = 9.81 m/s² as in the appendix):
+Capability (figures of §II.B; checked in tests/platform/test_plant.py, g = 9.81 m/s² as in the appendix):
 
 * rail: J_1 = 1.085 kg·m, so 1.32 g needs (J_1·1.32 g + f_s1)/k_t = 13.1 A and 0.66 g needs 6.6 A. The peak speed
   3.95 m/s is √(2·1.32 g·0.6 m) = 3.94 m/s — what peak acceleration gives over half the rail, from an end to the

@@ -116,6 +116,27 @@ def open_bus(opts: CanOptions) -> can.BusABC:
     return can.Bus(interface="virtual", channel=opts.channel, receive_own_messages=False)
 
 
+def drain(bus: can.BusABC, max_frames: int = 10_000) -> tuple[list[can.Message], int]:
+    """Every frame waiting on ``bus`` (``bus.recv(0)``, never blocking), oldest first, and how many could not be
+    decoded (python-can raises for a broken datagram: counted and skipped, the next one is read)."""
+    frames: list[can.Message] = []
+    errors = 0
+    recv = bus.recv
+    while len(frames) < max_frames and errors < max_frames:
+        try:
+            msg = recv(0.0)
+        except (can.CanError, OSError, ValueError):
+            errors += 1
+            continue
+        if msg is None:
+            break
+        frames.append(msg)
+    return frames, errors
+
+
+_BITS: dict[tuple[int, bool], int] = {}
+
+
 def frame_bits(dlc: int, extended: bool = False) -> int:
     """Nominal length of a classic data frame in bits, with worst-case bit stuffing and the 3-bit intermission.
 
@@ -123,7 +144,11 @@ def frame_bits(dlc: int, extended: bool = False) -> int:
     revised", Real-Time Systems 35 (2007), eq. (2): 8n + g + 13 + ⌊(g + 8n − 1)/4⌋ with g = 34 stuffed bits of
     header and CRC for 11-bit identifiers (54 for 29-bit). 8 data bytes, standard id → 135 bits.
     """
+    b = _BITS.get((dlc, extended))
+    if b is not None:
+        return b
     if not 0 <= dlc <= 8:
         raise ValueError(f"invalid DLC {dlc}: expected 0..8")
     g = 54 if extended else 34
-    return 8 * dlc + g + 13 + (g + 8 * dlc - 1) // 4
+    b = _BITS[dlc, extended] = 8 * dlc + g + 13 + (g + 8 * dlc - 1) // 4
+    return b

@@ -9,8 +9,9 @@ import struct
 import canopen
 import pytest
 
-from services.gateway_can import canbus, objects
-from services.gateway_can.objects import AxisScale, Mapped
+from services.common import canbus
+from services.drives import objects
+from services.drives.objects import AxisScale, Mapped
 
 
 @pytest.mark.parametrize("axis", objects.AXES)

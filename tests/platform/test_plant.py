@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from services.common.params import ConfigError
-from services.gateway_can import plant as P
+from services.platform import plant as P
 
 G = 9.81  # [m/s²] the paper's g (appendix B)
 DT = 0.001

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.gateway_can import cia402
-from services.gateway_can.cia402 import Command, Machine, State
+from services.drives import cia402
+from services.drives.cia402 import Command, Machine, State
 
 # controlwords of the command table (IEC 61800-7-201 Table "Command coding")
 SHUTDOWN = 0x06

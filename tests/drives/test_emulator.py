@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from services.gateway_can import objects as ob
-from services.gateway_can import plant
-from services.gateway_can.cia402 import State
-from services.gateway_can.emulator import DriveAxis
+from services.drives import objects as ob
+from services.drives.cia402 import State
+from services.drives.emulator import DriveAxis
+from services.platform import plant
 
 RAIL, SEAT, WHEEL = plant.RailParams(), plant.SeatParams(), plant.WheelParams()
 DT = 0.001

@@ -21,17 +21,19 @@ import pytest
 from can.interfaces.udp_multicast import UdpMulticastBus
 from canopen.network import MessageListener
 
+from services.common import canbus
 from services.common.bus import BusOptions, Node, open_router, query_one
 from services.common.messages import Status
-from services.gateway_can import cabin, canbus, cia402
-from services.gateway_can import objects as ob
+from services.drives import cia402
+from services.drives import objects as ob
+from services.gateway_can import cabin
 from tests.conftest import ROOT, Proc, child_env, free_port
 
 WAIT = 30.0
 
 
 def drives_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "services.gateway_can.drives", *args]
+    return [sys.executable, "-m", "services.drives", *args]
 
 
 class Master:
@@ -282,11 +284,12 @@ def test_bad_cli_exits_2(args: list[str], reason: str) -> None:
 
 def test_sync_counter_gaps_are_counted_as_lost_syncs() -> None:
     """CiA 301 SYNC counter (1..240): a gap is a SYNC the drive never received, whatever the timing."""
-    from services.gateway_can.drives import SYNC_OVERFLOW, DriveBus, build_axes, parser
+    from services.drives.axes import make_axes
+    from services.drives.bus import SYNC_OVERFLOW, DriveBus
 
     bus = can.Bus(interface="virtual", channel=f"sync-counter-{free_port()}", receive_own_messages=False)
     try:
-        drives = DriveBus(bus, build_axes(parser().parse_args(["--axes", "rail", "--no-zenoh"])))
+        drives = DriveBus(bus, make_axes(["rail"]))
         for k in [1, 2, 3, 5, 6, *range(7, SYNC_OVERFLOW + 1), 1, 2, 4]:   # 4 missing, then wraps, then 3 missing
             drives.handle(can.Message(arbitration_id=0x80, data=bytes([k]), is_extended_id=False))
         assert drives.counters.syncs == 5 + (SYNC_OVERFLOW - 6) + 3

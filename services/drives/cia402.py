@@ -40,7 +40,7 @@ from __future__ import annotations
 from enum import IntEnum
 from typing import NamedTuple
 
-from services.gateway_can.objects import (
+from services.drives.objects import (
     CW_FAULT_RESET,
     SW_FAULT,
     SW_INTERNAL_LIMIT,

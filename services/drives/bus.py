@@ -1,4 +1,4 @@
-"""``minisim-drives`` / ``python -m services.gateway_can.drives``: the emulated CANopen drives on a CAN bus.
+"""The CANopen slave side of the emulated drives on one python-can bus (no Zenoh: see node.py).
 
 One canopen ``LocalNode`` per axis (node ids 1 rail, 2 seat, 3 wheel), each with the object dictionary of its
 EDS file (``config/drives/*.eds``), so any standard CANopen master can drive them:
@@ -11,7 +11,7 @@ EDS file (``config/drives/*.eds``), so any standard CANopen master can drive the
   of that node for longer than the time faults the drive with EMCY 0x8130.
 * SDO server (expedited, segmented, block: canopen's SdoServer) for every object. The objects the emulator owns
   (statusword, actual values, controlword, targets, modes, error code and register) are read from and written
-  to the :class:`~services.gateway_can.emulator.DriveAxis` — a controlword written by SDO acts at once, exactly as
+  to the :class:`~services.drives.emulator.DriveAxis` — a controlword written by SDO acts at once, exactly as
   the profile defines, so a master can enable a drive with SDO writes only. Refused values (an unsupported mode,
   a bad PDO mapping) are SDO aborts 0x06090030 / 0x06040041.
 * RPDO1 (transmission type 1): the payload received is kept and applied at the next SYNC — through the same
@@ -24,53 +24,31 @@ EDS file (``config/drives/*.eds``), so any standard CANopen master can drive the
 * Malformed frames (a NMT command or SDO request of the wrong length, a SYNC of more than one byte, an RPDO
   shorter than its mapping, an undecodable datagram) are counted and dropped; the node keeps running.
 
-The receive loop is our own (``bus.recv`` in one thread, not ``can.Notifier``), so a broken datagram cannot stop
-it, and SDO, NMT and SYNC are handled in that one thread: the axes need no locks.
+Two ways to run it, one code path (:meth:`DriveBus.handle` per frame, :meth:`DriveBus.tick` for the heartbeat):
 
-The cabin's acquisition board is emulated too: pedals, lever (100 Hz) and buttons (10 Hz and on change) frames of
-``config/cabin.dbc`` from ``--cabin-trace CSV`` (t, throttle, brake, clutch, gear, buttons[, hand_torque];
-sample-and-hold in time, the last row held at the end) or ``--cabin-key`` (the cabin's ``driver/input`` on Zenoh,
-messages with source 'cabin' ignored, since the gateway publishes those from these very frames).
-
-The Zenoh side (unless ``--no-zenoh``): liveliness token ``drives``, status with per-axis 402 state, NMT state,
-faults, end-stop hits, SYNC count, frames in/out, malformed frames and the per-SYNC processing time.
+* threads (:meth:`DriveBus.start`): our own receive loop (``bus.recv`` in one thread, not ``can.Notifier``, so a
+  broken datagram cannot stop it; SDO, NMT and SYNC handled in that one thread, so the axes need no locks) and a
+  heartbeat thread — ``minisim-drives`` across processes;
+* lock-step (:meth:`DriveBus.pump` and :meth:`DriveBus.tick` called by a stepper with a fake clock): no thread,
+  no wall clock — the deterministic tests of the gateway and ``minisim cosim``.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
-import math
 import struct
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import can
 import canopen
 from canopen import objectdictionary as cod
 from canopen.sdo.exceptions import SdoAbortedError
 
-from services.common.cli import (
-    Parser,
-    UsageError,
-    add_bus_arguments,
-    parse,
-    read_csv,
-    run_cli,
-    run_service,
-    setup_logging,
-    stop_on_signals,
-)
-from services.common.loop import RateLoop
-from services.common.params import CONFIG_DIR
-from services.gateway_can import canbus, plant
-from services.gateway_can import objects as ob
-from services.gateway_can.emulator import DYNAMIC, DriveAxis
+from services.drives import objects as ob
+from services.drives.emulator import DYNAMIC, DriveAxis
 
 log = logging.getLogger("minisim.drives")
 
@@ -104,9 +82,8 @@ class DriveSlave:
         self.local = canopen.LocalNode(self.id, self.od)
         network.add_node(self.local)
         # NMT and the heartbeat are ours (canopen's NmtSlave stays in INITIALISING after a reset and runs its
-        # heartbeat through bus.send_periodic); the SDO server is canopen's.
+        # heartbeat through send_periodic, which _Network makes a no-op); the SDO server is canopen's.
         network.unsubscribe(0, self.local.nmt.on_command)
-        self.local._write_callbacks.remove(self.local.nmt.on_write)
         self.local.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
         self.local.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
         self.nmt = NMT_INITIALISING
@@ -239,8 +216,20 @@ class Counters:
     last_malformed: str = ""
 
 
+class _NoTask:
+    """What :meth:`_Network.send_periodic` returns: the heartbeat producer is DriveBus's, not a periodic bus task."""
+
+    def stop(self) -> None:
+        pass
+
+    def update(self, data: bytes) -> None:
+        pass
+
+
 class _Network(canopen.Network):
-    """canopen's Network whose send_message counts frames and never raises into the SDO server."""
+    """canopen's Network whose send_message counts frames and never raises into the SDO server, and whose
+    send_periodic does nothing (canopen's NmtSlave would start a bus task on every 0x1017 write; the heartbeat
+    is produced by :meth:`DriveBus.tick`, in drive time)."""
 
     def __init__(self, bus: can.BusABC, owner: DriveBus) -> None:
         super().__init__(bus)
@@ -249,12 +238,18 @@ class _Network(canopen.Network):
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         self._owner.send(can_id, bytes(data))
 
+    def send_periodic(self, can_id: int, data: bytes, period: float, remote: bool = False) -> _NoTask:  # type: ignore[override]
+        return _NoTask()
+
 
 class DriveBus:
     """The three drives on one python-can bus: receive loop, SYNC handling, heartbeats, EMCY."""
 
-    def __init__(self, bus: can.BusABC, axes: Sequence[DriveAxis]) -> None:
+    def __init__(self, bus: can.BusABC, axes: Sequence[DriveAxis],
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.bus = bus
+        self.clock = clock
+        """Time of the heartbeat producer and consumer [s] (monotonic; a fake clock in lock-step)."""
         self.counters = Counters()
         self.network = _Network(bus, self)       # the SDO servers answer through it (no Notifier: see handle)
         self.slaves = [DriveSlave(a, self.network) for a in axes]
@@ -266,7 +261,9 @@ class DriveBus:
         self._hb_wake = threading.Event()
         self.rail = next((a for a in axes if a.axis == "rail"), None)
         self.seat = next((a for a in axes if a.axis == "seat"), None)
-        self.extra_frames: list[can.Message] = []
+        self._hb_due: dict[int, float] = {}
+        self.heartbeat_paused = False
+        """No heartbeat is sent while True (a silent node for tests of the master's consumer)."""
         self._dispatch()
 
     # --- sending ---------------------------------------------------------------------------------------
@@ -291,9 +288,14 @@ class DriveBus:
 
     # --- lifetime --------------------------------------------------------------------------------------
 
-    def start(self) -> None:
+    def boot(self) -> None:
+        """Every node's boot-up message (then Pre-operational)."""
         for s in self.slaves:
             s.boot(self.send)
+
+    def start(self) -> None:
+        """Boot, then the receive and heartbeat threads."""
+        self.boot()
         self._threads = [threading.Thread(target=self._receive_loop, name="drives-rx", daemon=True),
                          threading.Thread(target=self._heartbeat_loop, name="drives-hb", daemon=True)]
         for t in self._threads:
@@ -306,6 +308,23 @@ class DriveBus:
             t.join(1.0)             # both loops look at stop_event at least every 0.1 s
 
     # --- receiving -------------------------------------------------------------------------------------
+
+    def pump(self, timeout: float = 0.0) -> int:
+        """Handle every frame waiting on the bus (lock-step: no receive thread); wait up to ``timeout`` s for the
+        first one. Returns how many frames were handled."""
+        n = 0
+        wait = timeout
+        while True:
+            try:
+                msg = self.bus.recv(wait)
+            except (can.CanError, OSError, ValueError) as exc:
+                self.malformed(f"undecodable frame: {exc}")
+                continue
+            if msg is None:
+                return n
+            self.handle(msg)
+            n += 1
+            wait = 0.0
 
     def _receive_loop(self) -> None:
         while not self.stop_event.is_set():
@@ -381,7 +400,7 @@ class DriveBus:
                 if len(data) != 1:
                     self.malformed(f"heartbeat 0x{cid:03X} with {len(data)} bytes")
                     return
-                now = time.monotonic()
+                now = self.clock()
                 for s in waiting:
                     s.last_heartbeat[cid - 0x700] = now
         except Exception as exc:  # a frame must never stop the drives
@@ -421,7 +440,7 @@ class DriveBus:
             if s.consumer is not None:
                 node, timeout = s.consumer
                 last = s.last_heartbeat.get(node)
-                if last is not None and time.monotonic() - last > timeout:
+                if last is not None and self.clock() - last > timeout:
                     s.last_heartbeat.pop(node)
                     s.axis.fault(ob.EMCY_HEARTBEAT, bytes([node, 0, 0, 0, 0]))
         for s in self.slaves:
@@ -455,23 +474,28 @@ class DriveBus:
 
     # --- heartbeat producer -------------------------------------------------------------------------------
 
+    def tick(self, now: float | None = None) -> float:
+        """Send the heartbeats due at ``now`` (default: the clock); returns the time until the next one is due."""
+        t = self.clock() if now is None else now
+        nxt = self._hb_due
+        wait = 0.5
+        for s in self.slaves:
+            ms = s.heartbeat_ms
+            if ms <= 0 or s.nmt == NMT_INITIALISING:
+                nxt.pop(s.id, None)
+                continue
+            due = nxt.get(s.id)
+            if due is None:
+                due = nxt[s.id] = t + ms / 1000.0
+            if t >= due and not self.heartbeat_paused:       # paused: overdue, sent at once when resumed
+                self.send(0x700 + s.id, bytes([s.nmt]))
+                due = nxt[s.id] = max(due + ms / 1000.0, t)   # absolute deadlines, no burst after a stall
+            wait = min(wait, due - t)
+        return wait
+
     def _heartbeat_loop(self) -> None:
-        nxt: dict[int, float] = {}
         while not self.stop_event.is_set():
-            now = time.monotonic()
-            wait = 0.5
-            for s in self.slaves:
-                ms = s.heartbeat_ms
-                if ms <= 0 or s.nmt == NMT_INITIALISING:
-                    nxt.pop(s.id, None)
-                    continue
-                due = nxt.get(s.id)
-                if due is None:
-                    due = nxt[s.id] = now + ms / 1000.0
-                if now >= due:
-                    self.send(0x700 + s.id, bytes([s.nmt]))
-                    due = nxt[s.id] = max(due + ms / 1000.0, now)   # absolute deadlines, no burst after a stall
-                wait = min(wait, due - now)
+            wait = self.tick()
             if self._hb_wake.wait(max(wait, 0.0)):
                 self._hb_wake.clear()
 
@@ -499,231 +523,4 @@ class DriveBus:
         return out
 
 
-# --- cabin acquisition board ----------------------------------------------------------------------------
-
-TRACE_COLUMNS = ("t", "throttle", "brake", "clutch", "gear", "buttons")
-
-
-@dataclass(frozen=True, slots=True)
-class CabinSample:
-    throttle: float = 0.0
-    brake: float = 0.0
-    clutch: float = 0.0
-    gear: int = 0
-    buttons: int = 0
-    hand_torque: float | None = None   # [N·m] on the wheel (trace only)
-
-
-def load_cabin_trace(path: str | Path) -> list[tuple[float, CabinSample]]:
-    """Rows of a cabin trace CSV (t, throttle, brake, clutch, gear, buttons[, hand_torque]), t non-decreasing."""
-    cols, rows = read_csv(path)
-    missing = [c for c in TRACE_COLUMNS if c not in cols]
-    if missing:
-        raise UsageError(f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(TRACE_COLUMNS)})")
-    out: list[tuple[float, CabinSample]] = []
-    last_t = -math.inf
-    for n, row in enumerate(rows, start=2):
-        try:
-            t = float(row["t"])
-            vals = [float(row[c]) for c in ("throttle", "brake", "clutch")]
-            gear, buttons = int(row["gear"]), int(row["buttons"])
-            hand = float(row["hand_torque"]) if row.get("hand_torque") not in (None, "") else None
-        except (TypeError, ValueError):
-            raise UsageError(f"{path}:{n}: not a number") from None
-        if not all(math.isfinite(v) for v in (t, *vals, hand if hand is not None else 0.0)):
-            raise UsageError(f"{path}:{n}: non-finite value")
-        if t < last_t:
-            raise UsageError(f"{path}:{n}: t goes backwards")
-        if not -1 <= gear <= 8 or not 0 <= buttons <= 0xF:
-            raise UsageError(f"{path}:{n}: gear must be -1..8 and buttons 0..15")
-        last_t = t
-        out.append((t, CabinSample(vals[0], vals[1], vals[2], gear, buttons, hand)))
-    if not out:
-        raise UsageError(f"{path}: no rows")
-    return out
-
-
-class TraceSource:
-    """Sample-and-hold replay of a cabin trace (the last row held after the end)."""
-
-    def __init__(self, rows: list[tuple[float, CabinSample]]) -> None:
-        self.rows = rows
-        self.i = 0
-
-    def __call__(self, t: float) -> CabinSample | None:
-        rows = self.rows
-        while self.i + 1 < len(rows) and rows[self.i + 1][0] <= t:
-            self.i += 1
-        return rows[self.i][1] if rows[self.i][0] <= t else None
-
-
-class CabinBoard:
-    """Sends the cabin frames at 100 Hz (buttons at 10 Hz and on change) from a source ``sample(t)``."""
-
-    def __init__(self, drives: DriveBus, source: Callable[[float], CabinSample | None],
-                 wheel: DriveAxis | None, rate_hz: float = 100.0) -> None:
-        from services.gateway_can import cabin
-
-        self.cabin = cabin
-        self.db = cabin.load_dbc()
-        self.drives = drives
-        self.source = source
-        self.wheel = wheel
-        self.loop = RateLoop(rate_hz)
-        self.sent = 0
-        self._buttons: int | None = None
-        self._thread = threading.Thread(target=self._run, name="drives-cabin", daemon=True)
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def join(self) -> None:
-        self._thread.join(5.0)
-
-    def _run(self) -> None:
-        stop = self.drives.stop_event
-        self.loop.run(self._tick, stop)
-
-    def _tick(self, k: int) -> None:
-        s = self.source(k / self.loop.rate_hz)
-        if s is None:
-            return
-        if s.hand_torque is not None and self.wheel is not None:
-            self.wheel.hand_torque = s.hand_torque      # one float: atomic for the SYNC thread
-        frames = self.cabin.encode_frames(s.throttle, s.brake, s.clutch, s.gear, s.buttons, k, db=self.db)
-        pedals, lever, buttons = frames
-        self.drives.send_message(pedals)
-        self.drives.send_message(lever)
-        if k % 10 == 0 or s.buttons != self._buttons:
-            self.drives.send_message(buttons)
-            self._buttons = s.buttons
-        self.sent += 1
-
-
-# --- CLI ------------------------------------------------------------------------------------------------
-
-
-def parser(prog: str = "minisim-drives") -> Parser:
-    p = Parser(prog=prog, description="Emulated CANopen CiA 402 drives (rail 1, seat 2, wheel 3) on a CAN bus, "
-               "SYNC-driven, built from the platform's plant models; also the cabin board's frames.")
-    canbus.add_can_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (0)")
-    p.add_argument("--platform", default=None, metavar="TOML",
-                   help="plant parameters ([rail], [seat], [wheel]; default config/platform.toml if present)")
-    p.add_argument("--eds-dir", default=None, metavar="DIR", help="folder with rail.eds, seat.eds, wheel.eds "
-                   "(default config/drives)")
-    p.add_argument("--axes", default="rail,seat,wheel", metavar="A,B", help="axes to emulate (rail,seat,wheel)")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--cabin-trace", default=None, metavar="CSV",
-                     help="driver inputs to send as cabin frames: t, throttle, brake, clutch, gear, buttons"
-                          "[, hand_torque]")
-    src.add_argument("--cabin-key", action="store_true",
-                     help="send the cabin frames from the cabin's driver/input on Zenoh")
-    p.add_argument("--no-zenoh", action="store_true", help="CAN only: no liveliness or status on Zenoh")
-    p.add_argument("--verbose", "-v", action="store_true")
-    add_bus_arguments(p)
-    return p
-
-
-def build_axes(args: argparse.Namespace) -> list[DriveAxis]:
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    names = [a.strip() for a in args.axes.split(",") if a.strip()]
-    bad = [a for a in names if a not in ob.AXES]
-    if bad or not names or len(set(names)) != len(names):
-        raise UsageError(f"--axes: expected distinct names among {', '.join(ob.AXES)}, got {args.axes!r}")
-    if args.platform is None and not (CONFIG_DIR / "platform.toml").is_file():
-        params: tuple[Any, ...] = (plant.RailParams(), plant.SeatParams(), plant.WheelParams())
-    else:
-        params = plant.load_platform(args.platform)
-    by_axis = dict(zip(ob.AXES, params, strict=True))
-    eds_dir = Path(args.eds_dir) if args.eds_dir else None
-    if eds_dir is not None and not eds_dir.is_dir():
-        raise UsageError(f"--eds-dir {eds_dir}: not a directory")
-    axes = []
-    for name in names:
-        try:
-            od = ob.load_od(name, eds_dir)
-        except FileNotFoundError:
-            raise UsageError(f"EDS file not found: {ob.eds_path(name, eds_dir)}") from None
-        except Exception as exc:
-            raise UsageError(f"{ob.eds_path(name, eds_dir)}: cannot load: {exc}") from None
-        axes.append(DriveAxis(name, by_axis[name], od, seed=args.seed))
-    return axes
-
-
-def run(args: argparse.Namespace, node: Any, stop: threading.Event) -> int:
-    """Run the drives until ``stop`` is set; ``node`` is the Zenoh Node (or None with --no-zenoh)."""
-    if not args.verbose:   # canopen logs every SDO transfer at INFO
-        logging.getLogger("canopen").setLevel(logging.WARNING)
-    axes = build_axes(args)
-    trace = load_cabin_trace(args.cabin_trace) if args.cabin_trace else None
-    try:
-        opts = canbus.can_options(args)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    try:
-        bus = canbus.open_bus(opts)
-    except (can.CanError, OSError, ValueError) as exc:
-        raise UsageError(f"cannot open CAN bus {opts.interface} {opts.channel}: {exc}") from None
-    drives = DriveBus(bus, axes)
-    board: CabinBoard | None = None
-    wheel = next((a for a in axes if a.axis == "wheel"), None)
-    try:
-        if trace is not None:
-            board = CabinBoard(drives, TraceSource(trace), wheel)
-        elif args.cabin_key:
-            if node is None:
-                raise UsageError("--cabin-key needs Zenoh (drop --no-zenoh)")
-            from services.common.messages import DriverInput
-
-            box = node.latest(node.keys.driver_input, DriverInput)
-
-            def from_zenoh(t: float) -> CabinSample | None:
-                m = box.get()
-                if m is None or m.source == "cabin":
-                    return None
-                return CabinSample(m.throttle, m.brake, m.clutch, m.gear, m.buttons)
-
-            board = CabinBoard(drives, from_zenoh, wheel)
-        if node is not None:
-            node.status_extra = drives.status
-        drives.start()
-        if board is not None:
-            board.start()
-        log.info("drives up on %s %s port %d: %s", opts.interface, opts.channel, opts.port,
-                 ", ".join(f"{a.axis}={a.node_id}" for a in axes))
-        if node is not None:
-            node.ready()
-        while not stop.wait(0.2):   # a bounded wait: the SIGTERM handler runs on this (main) thread
-            pass
-        return 0
-    finally:
-        drives.stop()
-        if board is not None:
-            board.join()
-        bus.shutdown()
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    prog = "minisim-drives"
-    args = parse(parser(prog), argv)
-    # the heartbeat thread must get the GIL back from the SYNC handler within a fraction of its period (the
-    # interpreter's default switch interval is 5 ms)
-    sys.setswitchinterval(2e-4)
-    if args.no_zenoh:
-        def body() -> int:
-            setup_logging(args.verbose)
-            stop = threading.Event()
-            stop_on_signals(stop)
-            return run(args, None, stop)
-
-        return run_cli(prog, body)
-    return run_service(prog, "drives", parser(prog), argv, lambda a, node: run(a, node, node.stop_event))
-
-
-__all__ = ["CabinBoard", "CabinSample", "DriveBus", "DriveSlave", "load_cabin_trace", "main",
-           "parser", "run"]
-
-if __name__ == "__main__":
-    sys.exit(main())
+__all__ = ["Counters", "DriveBus", "DriveSlave"]

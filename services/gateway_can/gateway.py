@@ -1,0 +1,637 @@
+"""The gateway's core: cueing setpoints → safety envelope → CANopen drives; feedback → Kalman → drives/state.
+
+No Zenoh, no wall clock, no bus of its own: :meth:`Gateway.step` takes the time, the newest setpoints and the
+frames received since the last cycle, and returns the frames to send; :meth:`Gateway.drives_state` is the state
+to publish. The node (node.py) calls it from a :class:`~services.common.loop.RateLoop` at ``--sync-hz``; the
+lock-step drive chain (services/cosim/drive_chain.py) calls it with a fake clock, SYNC by SYNC. The boot-up's SDO
+transfers run in a worker thread through canopen (see master.py), answered through the frames fed to ``step``.
+
+Each cycle:
+
+1. the received frames to canopen and the TPDO decoders; heartbeat consumer check; faults of the drives
+   (heartbeat lost, EMCY, refused enable, SDO failure at boot);
+2. the newest feedback of every axis (TPDOs of the previous SYNC) → :class:`~services.gateway_can.kalman.AxisKalman`
+   (encoder, tachometer, torque; ``None`` for an axis whose TPDO has not arrived: predict only);
+3. the newest ``cueing/platform_setpoint`` (rail position), ``seat/setpoint`` (angle), ``haptics/torque`` (wheel):
+   a new sample is passed as is; between samples the last one is extrapolated with its own rate for at most
+   ``extrapolate`` s (a 500 Hz or jittery stream still gives one setpoint per cycle, which the envelope expects);
+   after that ``None``. The envelope's watchdog is shortened by the same horizon, so it trips when the last
+   *received* setpoint is older than ``watchdog_s`` (20 ms), as DESIGN.md says;
+4. gateway mode → per-axis envelope command (safety.step, safety.torque_step) and CiA 402 goal
+   (master.DriveControl); the targets and controlwords as RPDOs, then the SYNC: the frames returned.
+
+The node publishes ``drives/state`` every ``state_every``-th cycle, and with ``--cabin-input`` ``driver/input``
+every 10 ms.
+
+``drives/state`` time stamps: ``sync_count`` is the number of the SYNC whose feedback the state reports (the rail's
+newest TPDO: the drives' own time, one period per SYNC); ``t`` is the simulation time of the rail setpoint the
+drives were executing at that SYNC (the jitter buffer's playback clock; the gateway's own clock before any
+setpoint), so the platform's motion can be compared with the vehicle's at the same ``t``; ``stamp_ns`` is the
+wall clock when that SYNC was sent.
+
+Gateway modes (``DrivesState.mode``):
+
+* ``idle`` — booting the drives (SDO configuration in a worker thread; the SYNC runs meanwhile).
+* ``homing`` — the enable sequence on every drive (only once every CSP axis is at rest), then every CSP axis to
+  neutral through the envelope (``neutral_velocity``, ``neutral_acceleration``: below the vestibular thresholds);
+  → ``running`` once every CSP axis is within ``home_tolerance`` of neutral and at rest.
+* ``running`` — each CSP axis waits at neutral until its first fresh setpoint, then tracks; the wheel gets the
+  haptics torque. A watchdog trip on any CSP axis → ``neutral``.
+* ``neutral`` (watchdog or command) — every CSP axis returns to neutral, then ``hold`` (stays there). Resumed by
+  the ``resume`` command (the axes wait for fresh setpoints again).
+* ``hold`` (command, or the end of ``neutral``) — stop where they are and stay.
+* ``quick_stop`` — ``safety/estop`` active: CiA 402 quick stop (controlword 0x02) on every drive, latched
+  (``estop`` True) until the e-stop is released **and** a ``reset`` command arrives.
+* ``fault`` — a drive's heartbeat lost, an EMCY, a refused enable, a failed boot: the healthy CSP axes go to
+  neutral through the envelope, then are disabled (shutdown 0x06: RPDOs keep carrying the controlword and the
+  actual position as target, which a disabled drive ignores); the wheel's torque ramps to 0, then it is disabled.
+  ``reset`` re-boots the axes that lost communication, fault-resets the others (controlword bit 7 edge) and
+  starts ``homing`` again.
+
+A drive that never boots does not stop the gateway: it stays up in ``fault`` with the reason (so ``minisim up``
+and ``minisim status`` show it) and tries again on ``reset``.
+
+``drives/state`` is published every ``--state-rate`` (default 250 Hz, every 4th SYNC), not at 1 kHz: building and
+putting one costs ~30 µs in the gateway (and as much again in every subscriber), on top of a cycle of ~450 µs
+that already takes half a core on the 2-CPU machines; 250 Hz is ample for evaluating the perceived cues.
+``--state-rate 1000`` gives every SYNC (e.g. for a haptics loop that wants wheel feedback at 1 kHz).
+
+Commands (``gateway_can/command``) are carried out once per ``seq`` (the seqs carried out recently are kept);
+``drives/state.command_seq`` acknowledges them. ``safety/estop`` and commands arrive on Zenoh threads and are
+queued; the loop takes them at the start of a cycle.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import threading
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from services.common.messages import AxisState, DrivesState, EStop, GatewayCommand
+from services.drives import objects as ob
+from services.gateway_can import kalman, safety
+from services.gateway_can.master import AxisLink, Master, MasterError, state_name
+from services.platform import plant
+
+CSP_AXES = ("rail", "seat")
+MODES = ("idle", "homing", "running", "neutral", "hold", "quick_stop", "fault")
+
+
+@dataclass(frozen=True, slots=True)
+class GatewayOptions:
+    sync_hz: float = 1000.0
+    state_every: int = 4
+    """Publish drives/state every N cycles (4 at 1 kHz = 250 Hz)."""
+    boot_timeout: float = 5.0
+    extrapolate: float = 0.010
+    """[s] a setpoint stream whose newest sample arrived longer ago than this is stale (< the watchdog)."""
+    setpoint_delay: float = 0.005
+    """[s] jitter buffer: setpoints are played out this far behind the newest sample's time."""
+    home_tolerance: Mapping[str, float] = field(default_factory=lambda: {"rail": 0.002, "seat": math.radians(0.2)})
+    """|position − neutral| below which a CSP axis is at neutral [m, rad]."""
+    rest_velocity: Mapping[str, float] = field(default_factory=lambda: {"rail": 0.005, "seat": math.radians(0.5)})
+    """|velocity| below which a CSP axis is at rest [m/s, rad/s]."""
+    cabin_every: int = 10
+    """driver/input every N cycles with the cabin input (10 at 1 kHz = 100 Hz)."""
+    catch_up: int = 0
+    """After a stall, send up to this many overdue SYNCs at once instead of skipping them (services.common.loop).
+    For the emulated drives (one plant period per SYNC) it keeps every cycle: the CLI uses 50 on the emulated
+    buses (a burst of 200 frames still fits a socket's default receive buffer). Never on real drives (0 on
+    socketcan): a CSP drive interpolates its targets over the SYNC period it measures, so a burst would run the
+    skipped cycles' motion at burst speed. Skipped cycles are counted in
+    ``missed_syncs``, late ones in status (``late_syncs``)."""
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.sync_hz
+
+
+TORQUE_MODEL_SIGMA: dict[str, float] = {"rail": 0.3, "seat": 0.3, "wheel": 0.5}
+"""[N·m] 1σ of the motor torque read as an acceleration J·a by the Kalman filter. Not the sensor's noise
+(0.02–0.05 N·m): friction, gravity (the seat holds 0.12–0.23 N·m over ±10°) and loads the filter does not see
+(the driver's hand on the wheel) bias that reading by tenths of a N·m. At the sensor's σ the filter trusted it
+so much that 13–20 % of the encoder samples failed the innovation gate in live runs; at these values 0–0.4 %
+do, with the same tracking (1.1 mm RMS on the ±0.2 m sine)."""
+
+
+BOOT_ATTEMPTS = 3
+"""Configuring a drive is retried after an SDO failure (a slow answer on a loaded machine), up to this many times."""
+
+
+@dataclass
+class SetpointInput:
+    """Jitter buffer of one axis's setpoint stream, played out once per cycle ``delay`` s behind the newest sample.
+
+    Setpoints arrive over Zenoh with the transport's and the publisher's jitter (two in one cycle, none in the
+    next); fed as they come, the envelope would see their second and third differences as huge jerks and clamp
+    every cycle. So each sample is kept with its own simulation time ``t``, and a playback clock ``tau`` advances
+    by exactly one period per deadline, ``delay`` behind the newest sample time (a slow correction, at most 5 % of
+    the rate, keeps it there; a jump of more than ``resync`` re-seeds it). The value at ``tau`` is the cubic Hermite
+    interpolation between the two samples around it (with the stream's own rates when it sends them, else finite
+    differences), so 1 kHz, 500 Hz or slower streams all give a smooth, once-per-cycle setpoint. Past the newest
+    sample it is extrapolated with its rate. ``None`` once the newest sample *arrived* more than ``horizon`` s
+    ago: from then on the envelope's watchdog runs (shortened by ``horizon``, so it trips ``watchdog_s`` after
+    the last arrival).
+    """
+
+    delay: float
+    horizon: float
+    dt: float
+    resync: float = 0.1
+    hold: bool = False
+    """Play the newest sample as it is (no delay, no interpolation): the wheel's torque, where latency matters
+    more than smoothness (torque_step slew-limits it)."""
+    count: int = -1
+    tau: float | None = None
+    err: float = 0.0
+    """Low-passed (newest sample time − delay) − tau: what the slow correction removes."""
+    arrived: float | None = None
+    samples: int = 0
+    resyncs: int = 0
+    has_rate: bool = False
+    buf: collections.deque[tuple[float, float, float]] = field(default_factory=lambda: collections.deque(maxlen=64))
+
+    def push(self, count: int, t: float, value: float | None, rate: float, now: float) -> None:
+        """Take the mailbox's newest message (``count`` changes with every new one)."""
+        if value is None or count == self.count:
+            return
+        self.count = count
+        buf = self.buf
+        if buf and t <= buf[-1][0]:
+            if t > buf[-1][0] - self.resync:
+                return                    # a repeated or reordered sample
+            buf.clear()                   # the publisher's clock went back (restarted): start again
+        if self.arrived is not None and now - self.arrived > self.horizon:
+            buf.clear()                   # after a stale gap: a new segment, no interpolation across the gap
+        if rate != 0.0:
+            self.has_rate = True
+        buf.append((t, value, rate))
+        self.arrived = now
+        self.samples += 1
+
+    def play(self, now: float, cycles: int = 1) -> float | None:
+        """Advance the playback clock by ``cycles`` periods (more than 1 after skipped deadlines); the setpoint for
+        this cycle (None: stale or none yet)."""
+        buf = self.buf
+        if not buf:
+            return None
+        if self.hold:
+            return buf[-1][1] if self.fresh(now) else None
+        target = buf[-1][0] - self.delay
+        stale = self.arrived is None or now - self.arrived > self.horizon
+        if stale and self.tau is not None:
+            self.tau += cycles * self.dt      # the clock runs on; nothing to lock to
+            return None
+        if self.tau is None or abs(target - self.tau) > self.resync:
+            self.tau, self.err = target, 0.0
+            self.resyncs += 1
+        else:
+            # the error is a sawtooth (it jumps at every arrival): low-pass it over ~0.5 s, then correct by at most
+            # 5 % of the rate, so the played setpoint's third difference (what the envelope's jerk limit sees)
+            # changes by nanometres per cycle, not by the arrival jitter
+            self.err += 0.002 * ((target - self.tau) - self.err)
+            corr = min(max(0.01 * self.err, -0.05 * self.dt), 0.05 * self.dt)
+            self.tau += cycles * self.dt + corr
+        return None if stale else self.value_at(self.tau)
+
+    def value_at(self, tau: float) -> float:
+        buf = self.buf
+        t1, x1, v1 = buf[-1]
+        if tau >= t1 or len(buf) == 1:
+            return x1 + (v1 if self.has_rate else self._slope(len(buf) - 1)) * max(tau - t1, 0.0)
+        i = len(buf) - 2
+        while i > 0 and buf[i][0] > tau:
+            i -= 1
+        t0, x0, v0 = buf[i]
+        t1, x1, v1 = buf[i + 1]
+        if tau <= t0:
+            return x0
+        if not self.has_rate:
+            v0, v1 = self._slope(i), self._slope(i + 1)
+        h = t1 - t0
+        u = (tau - t0) / h
+        u2, u3 = u * u, u * u * u
+        return ((2 * u3 - 3 * u2 + 1) * x0 + (u3 - 2 * u2 + u) * h * v0 + (3 * u2 - 2 * u3) * x1
+                + (u3 - u2) * h * v1)
+
+    def _slope(self, i: int) -> float:
+        buf = self.buf
+        lo, hi = buf[max(i - 1, 0)], buf[min(i + 1, len(buf) - 1)]
+        return (hi[1] - lo[1]) / (hi[0] - lo[0]) if hi[0] > lo[0] else 0.0
+
+    def fresh(self, now: float) -> bool:
+        return self.arrived is not None and now - self.arrived <= self.horizon
+
+
+@dataclass
+class Axis:
+    """Per-axis runtime state of the gateway."""
+
+    name: str
+    link: AxisLink
+    kp: kalman.KalmanParams
+    lim: safety.AxisLimits | None = None
+    tlim: safety.TorqueLimits | None = None
+    inp: SetpointInput = field(default_factory=lambda: SetpointInput(0.005, 0.010, 0.001))
+    env: safety.EnvelopeState = field(default_factory=safety.initial_state)
+    tq: safety.TorqueState = field(default_factory=safety.TorqueState)
+    kf: kalman.AxisKalman | None = None
+    est: Any = None
+    fb_cycle: int = -1
+    was_enabled: bool = False
+    armed: bool = False
+    target: float = 0.0
+
+    @property
+    def fault(self) -> str:
+        return self.link.fault or self.link.control.fault
+
+
+class Gateway:
+    """The gateway's logic without Zenoh: give it setpoints, commands and e-stops, call :meth:`step` per cycle."""
+
+    def __init__(self, master: Master, limits: tuple[safety.AxisLimits, safety.AxisLimits, safety.TorqueLimits],
+                 opts: GatewayOptions | None = None,
+                 platform: tuple[plant.RailParams, plant.SeatParams, plant.WheelParams] | None = None) -> None:
+        self.opts = o = opts or GatewayOptions()
+        if not 0 <= o.extrapolate < min(limits[0].watchdog_s, limits[1].watchdog_s):
+            raise ValueError("the setpoint extrapolation must be shorter than the watchdog")
+        self.master = master
+        params: tuple[plant.RailParams, plant.SeatParams, plant.WheelParams] = platform or (
+            plant.RailParams(), plant.SeatParams(), plant.WheelParams())
+        # the envelope's watchdog counts from the last setpoint it was given; extrapolated ones come for at most
+        # `extrapolate` s after the last received one, so the envelope's own timeout is shortened by that much
+        rail_lim = dataclasses.replace(limits[0], watchdog_s=limits[0].watchdog_s - o.extrapolate)
+        seat_lim = dataclasses.replace(limits[1], watchdog_s=limits[1].watchdog_s - o.extrapolate)
+        self.neutral = {"rail": limits[0].neutral, "seat": limits[1].neutral}
+        self.axes: dict[str, Axis] = {}
+        by_axis: dict[str, plant.PlantParams] = dict(zip(ob.AXES, params, strict=True))
+        for name, p in by_axis.items():
+            if name not in master.links:
+                continue
+            link = master.links[name]
+            kp = kalman.KalmanParams(dt=o.dt, position_resolution=link.scale.per_increment,
+                                     torque_sigma=TORQUE_MODEL_SIGMA[name], accel_per_torque=plant.torque_to_accel(p))
+            ax = Axis(name, link, kp, inp=SetpointInput(o.setpoint_delay, o.extrapolate, o.dt))
+            if name == "rail":
+                ax.lim = rail_lim
+            elif name == "seat":
+                ax.lim = seat_lim
+            else:
+                ax.tlim = limits[2]
+                ax.inp.hold = True
+            self.axes[name] = ax
+        self.mode = "idle"
+        self.fault = ""
+        self.estop = False
+        self.estop_active = False
+        self.estop_reason = ""
+        self.command_seq = 0
+        self.last_command = ""
+        self.note = ""
+        self._done: collections.deque[int] = collections.deque(maxlen=256)
+        self._queue: collections.deque[EStop | GatewayCommand] = collections.deque()
+        self._booting: threading.Thread | None = None
+        self._boot_errors: dict[str, str] = {}
+        self.cycles = 0
+        self.taus = np.zeros(256)
+        """Simulation time (see _clock) of the last 256 SYNCs, by SYNC number modulo 256."""
+        self.log: Callable[[str], None] = lambda _msg: None
+
+    # --- inputs (any thread) ---
+
+    def put(self, msg: EStop | GatewayCommand) -> None:
+        """Queue an e-stop or a command (taken at the start of the next cycle)."""
+        self._queue.append(msg)
+
+    # --- boot ---
+
+    @property
+    def booting(self) -> bool:
+        """The boot-up worker is still configuring drives."""
+        t = self._booting
+        return t is not None and t.is_alive()
+
+    def boot(self, names: list[str] | None = None) -> None:
+        """Configure ``names`` (default all) in a worker thread; the SYNC goes on meanwhile."""
+        todo = list(self.axes) if names is None else names
+        self._boot_errors = {}
+        self.mode = "idle"
+
+        def work() -> None:
+            for n in todo:
+                for attempt in range(BOOT_ATTEMPTS):  # nothing is enabled yet: a failed boot step may be retried
+                    try:
+                        self.master.configure(n, self.opts.boot_timeout)
+                        break
+                    except MasterError as exc:
+                        if attempt + 1 < BOOT_ATTEMPTS and "SDO failure" in str(exc):
+                            self.log(f"boot of {n} failed ({exc}); trying again")
+                            continue
+                        self._boot_errors[n] = str(exc)
+                        self.master.links[n].fault = str(exc)     # needs_boot stays True: a reset tries again
+                        break
+
+        t = threading.Thread(target=work, name="gateway-boot", daemon=True)
+        self._booting = t
+        t.start()
+
+    # --- the cycle ---
+
+    def step(self, now: float, setpoints: Mapping[str, tuple[int, float, float | None, float]],
+             frames: Iterable[can.Message] = (), cycles: int = 1) -> list[can.Message]:
+        """One cycle at time ``now`` [s] (the master's clock); ``setpoints[axis] = (mailbox count, t, value or None,
+        rate)``; ``frames`` received since the last cycle; ``cycles`` periods since the previous step (more than 1
+        after skipped deadlines). Returns the frames to send, in order (the last is the SYNC number
+        ``master.sync_count``)."""
+        self.cycles += 1
+        self._take_inputs()
+        m = self.master
+        m.feed(frames)
+        m.check_heartbeats(now)
+        if self._booting is not None and not self._booting.is_alive():
+            self._booting = None
+            if self._boot_errors:
+                self._enter_fault("; ".join(self._boot_errors.values()))
+            elif self.mode == "idle":
+                self._enter_homing()
+        faults = [f"{a.name}: {a.fault}" for a in self.axes.values() if a.fault]
+        if faults and self.mode not in ("fault", "quick_stop", "idle"):
+            self._enter_fault("; ".join(faults))
+        dt = self.opts.dt
+        for a in self.axes.values():
+            self._feedback(a)
+        if self.mode == "homing":
+            self._homing_check()
+        commands: dict[str, tuple[int, float]] = {}
+        for a in self.axes.values():
+            count, t, value, rate = setpoints.get(a.name, (-1, 0.0, None, 0.0))
+            a.inp.push(count, t, value, rate, now)
+            sp = a.inp.play(now, cycles)
+            commands[a.name] = self._axis(a, sp, dt, now)
+        self.taus[m.sync_count + 1 & 255] = self._clock()
+        if self.mode == "running" and any(a.env.mode == "neutral" for a in self._csp() if not a.armed):
+            self.mode = "neutral"
+            self.note = "watchdog: setpoint stale or non-finite"
+            self.log("watchdog tripped: return to neutral, then hold")
+        if self.mode == "neutral" and all(a.env.mode == "hold" for a in self._csp()):
+            self.mode = "hold"
+        if self.mode == "fault":
+            self._fault_progress()
+        return m.cycle(commands)
+
+    def _csp(self) -> list[Axis]:
+        return [a for a in self.axes.values() if a.lim is not None]
+
+    def _feedback(self, a: Axis) -> None:
+        """One Kalman step per TPDO sample received (each is one cycle period of drive time, even when late)."""
+        samples = a.link.take_samples()
+        if not samples:
+            return
+        if a.kf is None:
+            a.kf = kalman.AxisKalman(a.kp, samples[0][0])
+        for pos, vel, torque in samples[-50:]:
+            a.est = a.kf.step(pos, vel, torque)
+        a.fb_cycle = a.link.feedback_sync
+
+    def _clock(self) -> float:
+        """Simulation time of this cycle: the rail setpoint's playback clock, else the gateway's own."""
+        rail = self.axes.get("rail")
+        if rail is not None and rail.inp.tau is not None:
+            return rail.inp.tau
+        return self.cycles * self.opts.dt
+
+    def _axis(self, a: Axis, sp: float | None, dt: float, now: float) -> tuple[int, float]:
+        """Controlword and target of one axis this cycle."""
+        ctl = a.link.control
+        fb = a.link.feedback()
+        mode = self.mode
+        healthy = not a.fault
+        if mode == "quick_stop":
+            ctl.set_goal("quick_stop")
+        elif mode in ("homing", "running", "neutral", "hold"):
+            ctl.set_goal("enabled")
+        elif mode == "fault":
+            # healthy axes stay enabled until at neutral (CSP) / torque 0 (wheel): see _fault_progress
+            if not healthy:
+                ctl.set_goal("disabled")
+        else:
+            ctl.set_goal("disabled")
+        if mode == "homing" and not ctl.enabled and ctl.goal == "enabled" and not self._at_rest(a):
+            ctl.set_goal("disabled")          # the neutral check: never enable an axis that is moving
+        cw = ctl.step(fb.statusword if fb is not None else None, now)
+        enabled = ctl.enabled
+        actual = fb.position if fb is not None else 0.0
+        if a.tlim is not None:                # the wheel: torque, ramped to 0 unless running
+            demand = sp if mode == "running" and enabled else None
+            if not enabled:
+                a.tq = safety.TorqueState()
+                a.target = 0.0
+            else:
+                a.tq, a.target = safety.torque_step(a.tq, demand, dt, a.tlim)
+            a.was_enabled = enabled
+            return cw, a.target
+        assert a.lim is not None
+        if not enabled:
+            a.env = safety.initial_state(actual, 0.0, mode="hold")
+            a.was_enabled = False
+            a.target = actual
+            return cw, actual
+        command: str | None = None
+        if not a.was_enabled:                 # just enabled: start from where it is
+            a.env = safety.initial_state(actual, 0.0, mode="neutral" if mode in ("homing", "neutral", "fault")
+                                         else "hold")
+            a.was_enabled = True
+        if mode in ("homing", "neutral", "fault"):
+            command = "neutral" if a.env.mode not in ("neutral", "hold") else None
+        elif mode == "hold":
+            command = "hold" if a.env.mode != "hold" else None
+        elif mode == "running":
+            if a.armed and sp is not None:
+                command = "track"
+                a.armed = False
+        elif mode == "quick_stop":
+            command = "quick_stop" if a.env.mode != "quick_stop" else None
+        a.env, a.target = safety.step(a.env, sp, dt, a.lim, command)
+        return cw, a.target
+
+    def _at_rest(self, a: Axis) -> bool:
+        fb = a.link.feedback()
+        if fb is None:
+            return False
+        if a.lim is None:
+            return True
+        return abs(fb.velocity) < self.opts.rest_velocity.get(a.name, math.inf)
+
+    def _homing_check(self) -> None:
+        for a in self.axes.values():
+            if not a.link.configured or not a.link.control.enabled:
+                return
+            if a.lim is None:
+                continue
+            est = a.est
+            if a.env.mode != "hold" or est is None:
+                return
+            tol = self.opts.home_tolerance.get(a.name, math.inf)
+            if abs(est.position - self.neutral[a.name]) > tol or \
+                    abs(est.velocity) > self.opts.rest_velocity.get(a.name, math.inf):
+                return
+        self.mode = "running"
+        self.note = ""
+        for a in self._csp():
+            a.armed = True
+        self.log("homing done: every axis at neutral; running")
+
+    def _fault_progress(self) -> None:
+        """Fault mode: disable each healthy axis once it is at neutral (CSP) or its torque is 0 (wheel)."""
+        for a in self.axes.values():
+            if a.fault:
+                continue
+            ctl = a.link.control
+            if ctl.goal == "disabled":
+                continue
+            at_rest = (a.lim is not None and a.env.mode == "hold") or (a.tlim is not None and a.tq.torque == 0.0)
+            if not ctl.enabled or at_rest:
+                ctl.set_goal("disabled")
+
+    # --- modes ---
+
+    def _enter_fault(self, text: str) -> None:
+        if self.mode != "fault":
+            self.log(f"fault: {text}")
+        self.mode = "fault"
+        self.fault = text
+        for a in self.axes.values():
+            if not a.fault:
+                a.link.control.set_goal("enabled")   # stays as it is until at neutral (see _fault_progress)
+
+    def _enter_homing(self) -> None:
+        self.mode = "homing"
+        self.fault = ""
+        for a in self.axes.values():
+            a.was_enabled = False
+            a.armed = False
+            a.link.control.set_goal("enabled")
+
+    def _take_inputs(self) -> None:
+        q = self._queue
+        while q:
+            msg = q.popleft()
+            if isinstance(msg, EStop):
+                self._on_estop(msg)
+            else:
+                self._on_command(msg)
+
+    def _on_estop(self, e: EStop) -> None:
+        if e.active:
+            self.estop_active = True
+            if not self.estop:
+                self.log(f"e-stop: {e.reason or 'no reason given'}: quick stop on every drive")
+                self.estop_reason = e.reason
+            self.estop = True
+            self.mode = "quick_stop"
+        elif self.estop_active:
+            self.estop_active = False
+            self.log("e-stop released (latched until a reset command)")
+
+    def _on_command(self, c: GatewayCommand) -> None:
+        if c.seq in self._done:
+            return
+        self._done.append(c.seq)
+        self.command_seq = c.seq
+        self.last_command = f"{c.command} (seq {c.seq}{': ' + c.reason if c.reason else ''})"
+        self.log(f"command {self.last_command} in mode {self.mode}")
+        if c.command == "reset":
+            if self.estop_active:
+                self.note = "reset refused: the e-stop is still active"
+                return
+            self.estop = False
+            self.note = ""
+            self._reset()
+        elif c.command in ("neutral", "hold"):
+            if self.mode in ("running", "neutral", "hold"):
+                self.mode = c.command
+                for a in self._csp():
+                    a.armed = False
+            else:
+                self.note = f"{c.command} ignored in mode {self.mode}"
+        elif c.command == "resume":
+            if self.mode in ("neutral", "hold"):
+                self.mode = "running"
+                for a in self._csp():
+                    a.armed = True
+            else:
+                self.note = f"resume ignored in mode {self.mode}"
+
+    def _reset(self) -> None:
+        reboot = []
+        for a in self.axes.values():
+            link = a.link
+            if link.needs_boot:
+                reboot.append(a.name)
+            link.fault = ""
+            link.control.reset()
+            a.kf = None
+        self.fault = ""
+        if reboot:
+            self.boot(reboot)
+        else:
+            self._enter_homing()
+
+    # --- outputs ---
+
+    def drives_state(self, t: float, missed: int, stamp_ns: int = 0) -> DrivesState:
+        axes = []
+        for a in self.axes.values():
+            fb = a.link.feedback()
+            est = a.est
+            axes.append(AxisState(
+                name=a.name, node_id=a.link.node_id,
+                position=est.position if est is not None else 0.0,
+                velocity=est.velocity if est is not None else 0.0,
+                acceleration=est.acceleration if est is not None else 0.0,
+                torque=fb.torque if fb is not None else 0.0,
+                raw_position=fb.position if fb is not None else 0.0,
+                raw_velocity=fb.velocity if fb is not None else 0.0,
+                state=state_name(a.link.control.state) if a.link.configured else "offline",
+                fault=a.fault))
+        rail = self.axes.get("rail")
+        sync = rail.fb_cycle if rail is not None and rail.fb_cycle >= 0 else self.master.sync_count
+        return DrivesState(t=t, stamp_ns=stamp_ns, axes=axes, mode=self.mode, fault=self.fault,
+                           sync_count=sync, missed_syncs=missed, estop=self.estop,
+                           command_seq=self.command_seq)
+
+    def figures(self) -> dict[str, float | int | str | bool]:
+        out: dict[str, float | int | str | bool] = {
+            "mode": self.mode, "fault": self.fault, "estop": self.estop, "estop_active": self.estop_active,
+            "command_seq": self.command_seq, "last_command": self.last_command, "note": self.note,
+            "sync_count": self.master.sync_count,
+        }
+        emcy = malformed = 0
+        for a in self.axes.values():
+            n = a.name
+            out[f"{n}_state"] = state_name(a.link.control.state) if a.link.configured else "offline"
+            out[f"{n}_fault"] = a.fault
+            out[f"{n}_feedback_lag"] = self.master.sync_count - a.fb_cycle if a.fb_cycle >= 0 else -1
+            out[f"{n}_kalman_rejected"] = int(getattr(a.kf, "rejected", 0)) if a.kf is not None else 0
+            if a.lim is not None:
+                out[f"{n}_envelope"] = a.env.mode
+                out[f"{n}_clamped"] = a.env.clamped
+                out[f"{n}_nonfinite"] = a.env.nonfinite
+                out[f"{n}_watchdog_trips"] = a.env.watchdog_trips
+            else:
+                out[f"{n}_clamped"] = a.tq.clamped
+                out[f"{n}_nonfinite"] = a.tq.nonfinite
+                out[f"{n}_watchdog_trips"] = a.tq.watchdog_trips
+            emcy += a.link.emcy_count
+            malformed += a.link.malformed
+        out["emcy_count"] = emcy
+        out["malformed_frames"] = malformed + self.master.malformed_rx
+        return out
