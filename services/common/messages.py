@@ -31,6 +31,8 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
+from services.common.physics import G
+
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 """A normalised quantity in [0, 1] (pedal travel)."""
 
@@ -196,7 +198,7 @@ class VehicleState(Message, kw_only=True):
     """Lateral acceleration of the centre of gravity, vehicle frame [m/s²]."""
     speed: NonNegative = 0.0
     """Magnitude of the horizontal velocity [m/s]."""
-    head_specific_force: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 9.80665])
+    head_specific_force: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, G])
     """Specific force (acceleration minus gravity) at the driver's head, vehicle frame, x/y/z [m/s²]."""
     head_angular_velocity: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
     """Angular velocity of the cabin at the driver's head, vehicle frame, roll/pitch/yaw rates [rad/s]."""

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from services.common.bus import Node
 from services.common.cli import Parser, add_bus_arguments, run_service
 from services.cueing import algorithms
-from services.cueing.base import MotionLimits, condition
+from services.cueing.base import cabin_limits, condition
 from services.cueing.node import CueingRunner, run_node
 
 
@@ -27,7 +27,7 @@ def parser(prog: str = "minisim-cueing") -> Parser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
-        limits = condition(args.condition).limits if args.condition else MotionLimits()
+        limits = condition(args.condition).limits if args.condition else cabin_limits()
         rate = args.rate or (100.0 if args.algorithm == "mpc" else 1000.0)
         runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=args.tilt, params_file=args.params)
         return run_node(node, runner)

@@ -97,12 +97,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from services.common.physics import G
 from services.cueing.base import (
     CUE_COLUMNS,
     Cue,
     EnvelopeParams,
     EnvelopeState,
-    G,
     MotionLimits,
     envelope_run,
     envelope_step,

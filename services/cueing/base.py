@@ -26,10 +26,10 @@ from typing import NamedTuple
 import numpy as np
 
 from services.common.params import CONFIG_DIR, ConfigError, load_toml
+from services.common.physics import G  # [m/s²] standard gravity
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
-
-G = 9.80665  # [m/s²] standard gravity
+from services.platform.limits import RAIL_LIMITS, AxisLimits, load_limits
 
 CUE_COLUMNS = ("x", "v", "a", "tilt", "tilt_rate")
 """Columns of a cue array: position [m], velocity [m/s], acceleration [m/s²], tilt [rad], tilt rate [rad/s]."""
@@ -49,15 +49,15 @@ class Cue(NamedTuple):
 class MotionLimits:
     """Limits in force for the rail (and the tilt channel, when used).
 
-    Defaults: the full rail of DESIGN.md (±0.6 m usable travel), 0.66 g — the rail drive's continuous
-    acceleration (paper §II, Parvex NX620) —, 2.0 m/s (below √(2·a·x_max) ≈ 2.8 m/s, so the stopping bound
-    and not the speed limit governs near the ends), the seat's ±10° and a tilt rate at the 3 °/s
-    perception threshold (Groen & Bles 2004).
+    Defaults: the cabin's rail (services/platform/limits.py: the soft limits ±0.55 m inside the end stops, the
+    gateway's 2.0 m/s, and 0.66 g — the rail drive's continuous acceleration, paper §II, Parvex NX620), the seat's
+    ±10° and a tilt rate at the 3 °/s perception threshold (Groen & Bles 2004). :func:`cabin_limits` gives the
+    same from ``config/gateway.toml``, which is what the conditions use.
     """
 
-    position_m: float = 0.6
-    velocity_mps: float = 2.0
-    acceleration_mps2: float = 0.66 * G
+    position_m: float = min(RAIL_LIMITS.soft_max - RAIL_LIMITS.neutral, RAIL_LIMITS.neutral - RAIL_LIMITS.soft_min)
+    velocity_mps: float = RAIL_LIMITS.velocity
+    acceleration_mps2: float = RAIL_LIMITS.acceleration
     tilt_rad: float = math.radians(10.0)
     tilt_rate_radps: float = TILT_RATE_THRESHOLD
 
@@ -81,6 +81,18 @@ class MotionLimits:
 RAIL_OFF = MotionLimits(0.0, 0.0, 0.0, 0.0, 0.0)
 
 
+def motion_limits(rail: AxisLimits) -> MotionLimits:
+    """The travel (symmetric about neutral), speed and acceleration a rail's safety limits allow the cueing."""
+    return MotionLimits(position_m=min(rail.soft_max - rail.neutral, rail.neutral - rail.soft_min),
+                        velocity_mps=rail.velocity, acceleration_mps2=rail.acceleration)
+
+
+def cabin_limits(path: str | Path | None = None) -> MotionLimits:
+    """:func:`motion_limits` of the cabin's rail in ``config/gateway.toml`` (or ``path``): the one source of the
+    rail's limits for the gateway and the cueing."""
+    return motion_limits(load_limits(path)[0])
+
+
 @dataclass(frozen=True, slots=True)
 class Condition:
     """One experimental motion condition (paper §IV.B): rail limits and whether the seat moves."""
@@ -96,10 +108,12 @@ CONDITIONS_FILE = CONFIG_DIR / "conditions.toml"
 
 
 def load_conditions(path: str | Path | None = None) -> dict[str, Condition]:
-    """Conditions of ``config/conditions.toml`` (or ``path``), by name; errors name the field."""
+    """Conditions of ``config/conditions.toml`` (or ``path``), by name; errors name the field. A rail limit a
+    condition leaves out is the cabin's (:func:`cabin_limits`)."""
     p = Path(path) if path is not None else CONDITIONS_FILE
     doc = load_toml(p)
     out: dict[str, Condition] = {}
+    cabin: MotionLimits | None = None
     for name, table in doc.items():
         if not isinstance(table, dict):
             raise ConfigError(f"{p}: [{name}] must be a table")
@@ -120,7 +134,7 @@ def load_conditions(path: str | Path | None = None) -> dict[str, Condition]:
                 if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                     raise ConfigError(f"{where}.{key}: expected a finite number >= 0, got {v!r}")
                 vals[key] = float(v)
-        d = MotionLimits()
+        d = cabin if cabin is not None else (cabin := cabin_limits())   # what a condition leaves out
         limits = MotionLimits(
             position_m=vals.get("position_m", d.position_m),
             velocity_mps=vals.get("velocity_mps", d.velocity_mps),

@@ -64,12 +64,12 @@ from typing import NamedTuple
 import numpy as np
 from scipy import signal
 
+from services.common.physics import G
 from services.cueing.base import (
     CUE_COLUMNS,
     Cue,
     EnvelopeParams,
     EnvelopeState,
-    G,
     MotionLimits,
     envelope_run,
     envelope_step,

@@ -87,16 +87,8 @@ import scipy.sparse as sp
 from scipy import signal
 from scipy.linalg import expm
 
-from services.cueing.base import (
-    Cue,
-    EnvelopeParams,
-    EnvelopeState,
-    G,
-    MotionLimits,
-    envelope_step,
-    guard,
-    guard_array,
-)
+from services.common.physics import G
+from services.cueing.base import Cue, EnvelopeParams, EnvelopeState, MotionLimits, envelope_step, guard, guard_array
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import OtolithParams
 

@@ -129,12 +129,12 @@ import scipy.linalg as sla
 from numpy.typing import NDArray
 from scipy import signal
 
+from services.common.physics import G
 from services.cueing.base import (
     CUE_COLUMNS,
     Cue,
     EnvelopeParams,
     EnvelopeState,
-    G,
     MotionLimits,
     envelope_run,
     envelope_step,

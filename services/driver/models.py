@@ -89,6 +89,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from services.common.params import CONFIG_DIR, ConfigError, from_mapping, load_toml
+from services.common.physics import G  # [m/s²] standard gravity
 from services.driver.lane_keeping import Lane, track
 
 __all__ = [
@@ -109,7 +110,6 @@ __all__ = [
     "step",
 ]
 
-G = 9.80665  # [m/s²] standard gravity
 PROFILES: tuple[str, ...] = ("prudent", "normal", "aggressive")
 DEFAULT_PATH = CONFIG_DIR / "drivers.toml"
 OBS_COLUMNS = ("t", "speed", "accel", "gap", "lead_speed", "x", "y", "yaw", "engine_rpm", "gear", "vestibular_accel")

@@ -21,6 +21,7 @@ from services.common.bus import Node
 from services.common.keys import WORLD_TRAFFIC
 from services.common.loop import RateLoop
 from services.common.messages import DriverInput, PlatformSetpoint, VehicleState, WorldTraffic
+from services.common.physics import G
 from services.cueing.vestibular import Vestibular
 from services.driver import models
 
@@ -51,7 +52,7 @@ class DriverRunner:
         """Update the vestibular estimate from the platform's commanded motion (perception coupling)."""
         if sp is None or self._ves is None:
             return
-        f = sp.acceleration + 9.80665 * math.sin(sp.tilt)
+        f = sp.acceleration + G * math.sin(sp.tilt)
         y, self._zv = self._ves.step_force(self._zv, f)
         self.vestibular_accel = y / self._ves.params.otolith.K
 

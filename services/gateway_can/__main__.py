@@ -13,8 +13,8 @@ import can
 from services.common import canbus
 from services.common.bus import Node
 from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, run_service
-from services.common.params import CONFIG_DIR
 from services.drives import objects as ob
+from services.drives.axes import parse_axes
 from services.gateway_can import safety
 from services.gateway_can.cabin import CabinDecoder, load_dbc
 from services.gateway_can.gateway import Gateway, GatewayOptions
@@ -34,16 +34,19 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
     p.add_argument("--limits", default=None, metavar="TOML", help="safety envelope (default config/gateway.toml)")
     p.add_argument("--platform", default=None, metavar="TOML",
                    help="plant parameters for the Kalman filters' torque model (default config/platform.toml)")
-    p.add_argument("--sync-hz", type=positive_float, default=1000.0, metavar="HZ", help="SYNC rate (1000)")
-    p.add_argument("--state-rate", type=positive_float, default=250.0, metavar="HZ",
-                   help="drives/state rate, a divisor of the SYNC rate (250)")
+    go = GatewayOptions()
+    p.add_argument("--sync-hz", type=positive_float, default=go.sync_hz, metavar="HZ",
+                   help=f"SYNC rate ({go.sync_hz:g})")
+    p.add_argument("--state-rate", type=positive_float, default=go.sync_hz / go.state_every, metavar="HZ",
+                   help=f"drives/state rate, a divisor of the SYNC rate ({go.sync_hz / go.state_every:g})")
     p.add_argument("--cabin-input", action="store_true",
                    help="decode the cabin board's frames (config/cabin.dbc) into driver/input at 100 Hz")
-    p.add_argument("--boot-timeout", type=positive_float, default=5.0, metavar="S",
-                   help="wait this long for each drive's boot-up or heartbeat (5)")
-    p.add_argument("--heartbeat-ms", type=int, default=20, metavar="MS",
-                   help="producer heartbeat written to the drives (0x1017); 5 periods of silence = fault (20 ms: "
-                        "100 ms; the emulator's heartbeat thread was seen 57–60 ms late on a loaded 2-CPU machine)")
+    p.add_argument("--boot-timeout", type=positive_float, default=go.boot_timeout, metavar="S",
+                   help=f"wait this long for each drive's boot-up or heartbeat ({go.boot_timeout:g})")
+    mc = MasterConfig()
+    p.add_argument("--heartbeat-ms", type=int, default=mc.heartbeat_ms, metavar="MS",
+                   help=f"producer heartbeat written to the drives (0x1017); {mc.heartbeat_factor:g} periods of "
+                        f"silence = fault ({mc.heartbeat_ms} ms: {mc.heartbeat_timeout * 1e3:g} ms)")
     p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                    help="run the SYNC loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
     p.add_argument("--sync-catch-up", type=int, default=None, metavar="N",
@@ -67,16 +70,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UsageError(f"--realtime must be 0..99, got {args.realtime}")
         if not 1 <= args.heartbeat_ms <= 1000:
             raise UsageError(f"--heartbeat-ms must be 1..1000, got {args.heartbeat_ms}")
-        names = [a.strip() for a in args.axes.split(",") if a.strip()]
-        if not names or any(a not in ob.AXES for a in names) or len(set(names)) != len(names):
-            raise UsageError(f"--axes: expected distinct names among {', '.join(ob.AXES)}, got {args.axes!r}")
+        try:
+            names = parse_axes(args.axes)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
         if args.eds_dir is not None and not Path(args.eds_dir).is_dir():
             raise UsageError(f"--eds-dir {args.eds_dir}: not a directory")
         for a in names:
             if not ob.eds_path(a, args.eds_dir).is_file():
                 raise UsageError(f"EDS file not found: {ob.eds_path(a, args.eds_dir)}")
         limits = safety.load_limits(args.limits)
-        platform = _platform(args.platform)
+        platform = plant.load_platform(args.platform)
         catch_up = args.sync_catch_up
         if catch_up is None:
             catch_up = 0 if args.can_interface == "socketcan" else 50
@@ -109,12 +113,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             bus.shutdown()
 
     return run_service("minisim-gateway-can", "gateway_can", parser(), argv, body)
-
-
-def _platform(path: str | None) -> tuple[plant.RailParams, plant.SeatParams, plant.WheelParams] | None:
-    if path is None and not (CONFIG_DIR / "platform.toml").is_file():
-        return None
-    return plant.load_platform(path)
 
 
 class _CabinListener(can.Listener):

@@ -53,8 +53,9 @@ from typing import NamedTuple
 import numpy as np
 
 from services.common.params import ConfigError, load_toml
+from services.common.physics import G
 from services.cueing import classical
-from services.cueing.base import EnvelopeParams, G, MotionLimits, guard_array
+from services.cueing.base import EnvelopeParams, MotionLimits, guard_array
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
 from services.seat import bust

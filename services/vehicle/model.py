@@ -99,6 +99,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.common.params import CONFIG_DIR, load_params
+from services.common.physics import G  # [m/s²] standard gravity
 
 __all__ = [
     "CLUTCH_STATES",
@@ -129,7 +130,6 @@ __all__ = [
     "tire_forces",
 ]
 
-G = 9.80665  # [m/s²] standard gravity
 RPM = 30.0 / math.pi  # [rpm per rad/s]
 CLUTCH_STATES = ("open", "slipping", "locked")  # index = the clutch column of run's output
 

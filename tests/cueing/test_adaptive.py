@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy import signal
 
+from services.common.physics import G
 from services.cueing import adaptive as ad
-from services.cueing.base import G, MotionLimits, load_conditions
+from services.cueing.base import MotionLimits, load_conditions
 
 CONDS = load_conditions()
 LIMITS = [MotionLimits(), CONDS["L-Off"].limits, CONDS["S-Off"].limits]

@@ -11,11 +11,11 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from services.common.params import ConfigError
+from services.common.physics import G
 from services.cueing.base import (
     Cue,
     EnvelopeParams,
     EnvelopeState,
-    G,
     MotionLimits,
     envelope_run,
     envelope_step,

@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
+from services.common.physics import G
 from services.cueing import classical as c
-from services.cueing.base import G, MotionLimits, load_conditions
+from services.cueing.base import MotionLimits, load_conditions
 from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, TILT_RATE_THRESHOLD
 
 CONDS = load_conditions()

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from services.common.physics import G
 from services.cueing import classical
-from services.cueing.base import G, MotionLimits
+from services.cueing.base import MotionLimits
 from services.cueing.evaluate import SUMMARY_KEYS, evaluate, false_cue_mask, summary, thresholds
 from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, TILT_RATE_THRESHOLD, Vestibular, VestibularParams
 

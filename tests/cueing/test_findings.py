@@ -17,12 +17,15 @@ from services.cueing.base import MotionLimits
 from services.cueing.maneuvers import square_pulse
 
 DT = 0.01
+PAPER_RAIL = MotionLimits(position_m=0.6)
+"""The paper's platform: ±0.6 m on its 1.20 m rail (§II.B), 0.66 g — its findings are about that workspace (the
+cabin's own soft limits, ±0.55 m, are what the live system uses)."""
 
 
 def run(name: str, tilt: bool) -> tuple[dict[str, object], evaluate.Evaluation, np.ndarray]:
     _, ax = square_pulse(DT, duration=25.0, amplitude=2.0, start=1.0, length=4.0)
     alg = algorithms.get(name)
-    p = algorithms.make_params(alg, limits=MotionLimits(), dt=DT, tilt=tilt)
+    p = algorithms.make_params(alg, limits=PAPER_RAIL, dt=DT, tilt=tilt)
     cues, _ = alg.run(ax, p)
     ev = evaluate.evaluate(ax, cues, DT)
     return evaluate.summary(name, tilt, DT, ax, cues, ev, p.limits), ev, cues

@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
+from services.common.physics import G
 from services.cueing import classical, mpc
-from services.cueing.base import RAIL_OFF, EnvelopeState, G, MotionLimits, load_conditions, specific_force
+from services.cueing.base import RAIL_OFF, EnvelopeState, MotionLimits, load_conditions, specific_force
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import OtolithParams, Vestibular
 
@@ -171,7 +172,7 @@ def test_the_qp_solution_itself_respects_the_limits(which: int, tilt: bool) -> N
 def test_outside_the_constraint_set_the_bounds_widen_to_a_braking_backup() -> None:
     """After the envelope/fallback left the platform fast near the end (inside the envelope's set only)."""
     lim = MotionLimits()
-    x0, v0 = 0.5, 1.0  # v² = 1 ≤ 2·0.9·a_max·(0.6 − 0.5) = 1.16, but x + T_b v = 0.81 > 0.6
+    x0, v0 = lim.position_m - 0.1, 1.0  # v² = 1 ≤ 2·0.9·a_max·0.1 = 1.16, but x + T_b v = x + 0.31 > x_max
     sv = mpc._solver(EXACT)
     lo, hi = sv.l0.copy(), sv.u0.copy()
     assert sv.widen(np.array([x0, v0, 0.0, 0.0]), lo, hi)

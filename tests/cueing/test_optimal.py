@@ -11,8 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from services.common.physics import G
 from services.cueing import optimal as opt
-from services.cueing.base import G, MotionLimits, load_conditions
+from services.cueing.base import MotionLimits, load_conditions
 from services.cueing.vestibular import Vestibular
 
 DT = 0.01

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.common.params import ConfigError
+from services.common.physics import G
 from services.cueing import classical
-from services.cueing.base import G
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
 from services.seat import bust
 from services.seat import cueing as sc
