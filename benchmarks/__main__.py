@@ -20,6 +20,7 @@ from rich.table import Table
 
 from benchmarks import (
     bench_codec,
+    bench_cosim,
     bench_cueing,
     bench_drives,
     bench_haptics,
@@ -43,6 +44,7 @@ BENCHMARKS: dict[str, Runner] = {
     "drives": bench_drives.run,
     "seat": bench_seat.run,
     "haptics": bench_haptics.run,
+    "cosim": bench_cosim.run,
 }
 
 

@@ -51,8 +51,8 @@ def _step_worker(count: int, steps: int) -> None:
     from services.common import messages
     from services.common.bus import BusOptions, open_session
     from services.common.keys import WORLD_TRAFFIC
+    from services.traffic.convert import traffic_message
     from services.traffic.coupling import Pose
-    from services.traffic.node import traffic_message
     from services.traffic.scenario import load_scenario, network_path
     from services.traffic.world import World
 

@@ -12,25 +12,20 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import logging
 import math
 import signal
 import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 from typing import NoReturn
 
 from services.common.bus import DEFAULT_ROUTER_ENDPOINT, BusConfigError, BusOptions, Node, check_endpoint
+from services.common.files import UsageError, read_csv
 from services.common.keys import DEFAULT_CABIN, InvalidIdError, check_chunk
 from services.common.params import ConfigError
 
 EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """A user error detected after parsing (bad value, missing file); reported in one line, exit 2."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -203,16 +198,5 @@ def dispatch(prog: str, subcommands: Mapping[str, Callable[[Sequence[str] | None
     return subcommands[args[0]](args[1:], f"{prog} {args[0]}")
 
 
-def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
-    """Header (names stripped) and rows of a CSV file; a missing or unreadable file is a one-line UsageError."""
-    p = Path(path)
-    try:
-        with p.open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            cols = [c.strip() for c in (reader.fieldnames or [])]
-            reader.fieldnames = cols
-            return cols, list(reader)
-    except FileNotFoundError:
-        raise UsageError(f"{p}: file not found") from None
-    except OSError as exc:
-        raise UsageError(f"{p}: cannot read: {exc.strerror}") from None
+__all__ = ["EXIT_USAGE", "Parser", "UsageError", "add_bus_arguments", "bus_argv", "bus_options", "dispatch", "fail",
+           "parse", "positive_float", "read_csv", "run_cli", "run_service", "setup_logging", "stop_on_signals"]

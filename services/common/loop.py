@@ -25,9 +25,11 @@ behaviour exact and fast; real-clock jitter figures belong to ``make bench``.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -214,3 +216,35 @@ def _ring(buf: np.ndarray, n: int, size: int) -> np.ndarray:
         return buf[:n].copy()
     i = n % size
     return np.concatenate((buf[i:], buf[:i]))
+
+
+@dataclass
+class SampleClock:
+    """How many steps of period ``dt`` an event-driven algorithm owes for a sample stamped ``t``.
+
+    The cueing and seat nodes step once per ``dt`` of the vehicle's simulated time, however the samples arrive:
+    samples missed while busy are stepped with the newest input (up to ``max_catch_up``; beyond, the clock jumps and
+    the steps are counted in ``skipped``); a faster input than the rate gives 0 steps."""
+
+    dt: float
+    max_catch_up: int
+    last: float | None = None
+    skipped: int = 0
+
+    def due(self, t: float) -> tuple[int, float]:
+        """(steps to run now, the time to stamp the result with: ``t``, or the clock's own for a non-finite one)."""
+        if self.last is None:
+            t = t if math.isfinite(t) else 0.0
+            self.last = t
+            return 1, t
+        if not math.isfinite(t):
+            t = self.last + self.dt
+        n = round((t - self.last) / self.dt)
+        if n < 1:
+            return 0, t
+        if n > self.max_catch_up:
+            self.skipped += n - self.max_catch_up
+            n = self.max_catch_up
+            self.last = t - n * self.dt
+        self.last += n * self.dt
+        return n, t

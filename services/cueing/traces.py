@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.cli import UsageError, read_csv
+from services.common.files import UsageError, read_csv
 from services.cueing.lti import FloatArray
 
 

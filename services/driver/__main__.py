@@ -6,14 +6,14 @@ import argparse
 import dataclasses
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from services.common.bus import Node, query_one
-from services.common.cli import Parser, UsageError, add_bus_arguments, read_csv, run_service
+from services.common.cli import Parser, UsageError, add_bus_arguments, run_service
 from services.common.keys import WORLD_ROAD
 from services.common.messages import RoadGeometry
 from services.driver import models
-from services.driver.node import DriverRunner, run_node
+from services.driver.node import run_node
+from services.driver.runner import DriverRunner, lane_of, read_replay
 
 
 def parser(prog: str = "minisim-driver") -> Parser:
@@ -31,29 +31,6 @@ def parser(prog: str = "minisim-driver") -> Parser:
                    help="wait up to S s for the traffic service's road, for lane keeping (3)")
     add_bus_arguments(p)
     return p
-
-
-def read_replay(path: str) -> models.ReplayDriver:
-    f = Path(path)
-    _, rows = read_csv(f)
-    cols = ("t", "throttle", "brake", "clutch", "gear", "steer")
-    if not rows or any(c not in rows[0] for c in cols):
-        raise UsageError(f"{f}: needs a header with {', '.join(cols)} and at least one row")
-    try:
-        data = {c: [float(r[c]) for r in rows] for c in cols}
-        return models.ReplayDriver(**data)
-    except ValueError as exc:
-        raise UsageError(f"{f}: {exc}") from None
-
-
-def lane_of(road: RoadGeometry | None) -> models.Lane | None:
-    """The spawn lane's centre line as the driver's lane (None without a usable road)."""
-    if road is None:
-        return None
-    lane = next((ln for ln in road.lanes if ln.id == road.spawn_lane), None)
-    if lane is None or len(lane.xs) < 2:
-        return None
-    return models.Lane(points=tuple(zip(lane.xs, lane.ys, strict=True)), width=lane.width)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

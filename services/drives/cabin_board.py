@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.common.cli import UsageError, read_csv
+from services.common.files import UsageError, read_csv
 from services.common.loop import RateLoop
 from services.drives.bus import DriveBus
 from services.drives.emulator import DriveAxis

@@ -587,6 +587,13 @@ class Gateway:
 
     # --- outputs ---
 
+    def state_time(self) -> float:
+        """``drives/state.t``: the simulation time of the rail setpoint the drives executed at the SYNC whose
+        feedback is the newest (the playback clock then); the gateway's own clock before any feedback."""
+        rail = self.axes.get("rail") or next(iter(self.axes.values()), None)
+        c = rail.fb_cycle if rail is not None else -1
+        return float(self.taus[c & 255]) if c >= 0 else self._clock()
+
     def drives_state(self, t: float, missed: int, stamp_ns: int = 0) -> DrivesState:
         axes = []
         for a in self.axes.values():

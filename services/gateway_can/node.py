@@ -157,7 +157,7 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             rail = gw.axes.get("rail") or next(iter(gw.axes.values()))
             c = rail.fb_cycle
             stamp = int(wall[c & 255]) if 0 <= sync - c < 256 and c >= 0 else time.time_ns()
-            pub.put(gw.drives_state(float(gw.taus[c & 255]) if c >= 0 else gw._clock(), loop.overruns, stamp))
+            pub.put(gw.drives_state(gw.state_time(), loop.overruns, stamp))
         if dpub is not None and k % o.cabin_every == 0:
             cabin_decoder.tick(now)
             if cabin_decoder.frames:

@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "replay": ("services.launcher.replay", "replay_main", "republish a recording with its timing"),
     "status": ("services.launcher.status", "status_main", "list alive services and their status"),
     "report": ("services.launcher.report", "report_main", "HTML report of a run folder or a recording"),
+    "cosim": ("services.cosim.__main__", "main", "the whole cabin in lock-step, faster than real time, into MCAP"),
 }
 
 # Offline tools of the services, `minisim <name> ...` → services.<name>.cli:main(argv, prog)

@@ -102,7 +102,7 @@ def _row(s: Any) -> list[float]:
 
 
 def road_main(argv: Sequence[str] | None, prog: str) -> int:
-    from services.traffic.node import road_message
+    from services.traffic.convert import road_message
     from services.traffic.world import World
 
     p = Parser(prog=prog, description="Print the road geometry document of a scenario (lanes, widths, spawn).")

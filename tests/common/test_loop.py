@@ -132,3 +132,17 @@ def test_percentile_stats_empty_and_invalid_rate() -> None:
     assert percentile_stats(np.array([], dtype=np.int64)) == (0.0, 0.0, 0.0)
     with pytest.raises(ValueError):
         RateLoop(0.0)
+
+
+def test_sample_clock_steps_whole_periods_catches_up_and_skips_beyond_the_bound() -> None:
+    from services.common.loop import SampleClock
+
+    c = SampleClock(dt=0.01, max_catch_up=5)
+    assert c.due(1.0) == (1, 1.0)                  # the first sample: one step, its own time
+    assert c.due(1.004)[0] == 0                    # faster than the rate: nothing yet
+    assert c.due(1.01) == (1, 1.01)
+    assert c.due(1.04) == (3, 1.04)                # two samples missed: stepped with the newest input
+    assert c.due(1.14) == (5, 1.14) and c.skipped == 5   # 10 periods behind, 5 at most: 5 skipped, clock jumps
+    assert c.due(1.15) == (1, 1.15)                # and it is on the sample's clock again
+    n, t = c.due(float("nan"))                     # a non-finite stamp: one period on the clock's own time
+    assert n == 1 and t == pytest.approx(1.16)

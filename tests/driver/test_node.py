@@ -10,8 +10,8 @@ import pytest
 from services.common.cli import UsageError
 from services.common.messages import EgoHeadway, PlatformSetpoint, TrafficVehicle, VehicleState, WorldTraffic
 from services.driver import models
-from services.driver.__main__ import read_replay
 from services.driver.node import DriverRunner
+from services.driver.runner import read_replay
 
 
 def traffic(gap: float, lead_speed: float, cabin: str = "cab0") -> WorldTraffic:

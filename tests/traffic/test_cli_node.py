@@ -96,7 +96,7 @@ def test_traffic_and_vehicle_nodes_share_the_world(procs: list[Proc], tmp_path: 
 def test_undefined_headways_are_published_as_null() -> None:
     """At standstill SUMO's gap/speed would be infinite: the message carries null (a run of `make run` once
     stopped the traffic node with 'time_headway must be finite' when the ego had stopped behind the lead)."""
-    from services.traffic.node import traffic_message
+    from services.traffic.convert import traffic_message
     from services.traffic.world import EgoInfo, Snapshot
 
     snap = Snapshot(t=1.0, vehicles=(), collisions=0,
