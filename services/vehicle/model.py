@@ -615,27 +615,45 @@ def initial_state(p: VehicleParams, *, x: float = 0.0, y: float = 0.0, yaw: floa
 # --- the step --------------------------------------------------------------------------------------------------
 
 
-def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, automatic: bool = False
-         ) -> tuple[CarState, Outputs]:
-    """Advance the car by ``dt`` under the controls ``u``; see the module docstring for the equations."""
-    d = _derived(p)
-    tp = p.tire
-    ep = p.engine
-    gbp = p.gearbox
-    bp = p.brakes
-    thr = min(max(u.throttle, 0.0), 1.0)
-    brk = min(max(u.brake, 0.0), 1.0)
-    clu = min(max(u.clutch, 0.0), 1.0)
-    sw_max = p.steering.max_road_wheel_angle * p.steering.ratio
-    steer = min(max(u.steer, -sw_max), sw_max)
-    delta = steer / p.steering.ratio
-    sel = max(-1, min(int(u.gear), d.n_gears))
-    we = s.engine_speed
-    rpm = we * RPM
-    w0, w1, w2, w3 = s.wheel_speeds
-    wm = 0.5 * (w0 + w1)
+class Gearing(NamedTuple):
+    """The gear engaged and the clutch's torque capacity this step (powertrain)."""
 
-    # --- gear and clutch capacity
+    gear: int
+    auto_gear: int
+    shift_timer: float
+    capacity: float  # [N·m] clutch torque capacity
+    ratio: float  # [-] overall ratio of the gear (0 in neutral)
+
+
+class EngineDrive(NamedTuple):
+    """The engine's torque this step: combustion with the idle governor, or the starter (powertrain)."""
+
+    torque: float  # [N·m]
+    governor: float  # integral state of the idle governor
+    friction_capacity: float  # [N·m] drag of a stalled engine (Karnopp stick)
+    cranking: bool
+
+
+class TyreForces(NamedTuple):
+    """Tyre forces at the current state, per wheel FL, FR, RL, RR (tyres)."""
+
+    fx: list[float]
+    fy: list[float]
+    fmax: list[float]  # [N] μ F_z
+    jacobian: list[float]  # ∂F_x/∂ω
+    trail: list[float]  # pneumatic trail of the front tyres [m]
+    brake_capacity: list[float]  # [N·m]
+    cos_delta: float
+    sin_delta: float
+
+
+def gearing(s: CarState, p: VehicleParams, d: _Derived, thr: float, clu: float, sel: int, dt: float,
+            automatic: bool) -> Gearing:
+    """Powertrain: the automatic's shift schedule (or the driver's gear) and the clutch capacity."""
+    gbp = p.gearbox
+    rpm = s.engine_speed * RPM
+    w0, w1 = s.wheel_speeds[0], s.wheel_speeds[1]
+    wm = 0.5 * (w0 + w1)
     auto_gear = s.auto_gear
     shift_timer = max(s.shift_timer - dt, 0.0)
     if automatic:
@@ -661,14 +679,18 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
     else:
         gear = sel
         cap = clutch_capacity(p.clutch, clu)
-    ratio = d.ratios[gear + 1]
+    return Gearing(gear, auto_gear, shift_timer, cap, d.ratios[gear + 1])
 
-    # --- engine torque, governor, starter
-    stalled = s.stalled
+
+def engine_drive(s: CarState, p: VehicleParams, thr: float, clu: float, gear: int, start: bool, dt: float,
+                 automatic: bool) -> EngineDrive:
+    """Powertrain: engine torque with the idle governor and rev limiter; a stalled engine's starter and drag."""
+    ep = p.engine
+    rpm = s.engine_speed * RPM
     gov_i = s.governor
     fric_cap = 0.0
     cranking = False
-    if not stalled:
+    if not s.stalled:
         err = ep.idle_rpm - rpm
         gov_i = min(max(gov_i + ep.governor_ki * err * dt, 0.0), ep.governor_max)
         gov = min(max(ep.governor_kp * err + gov_i, 0.0), ep.governor_max)
@@ -678,19 +700,21 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
         gov_i = 0.0
         if automatic:
             allowed = True
-            wants = u.start or ep.auto_restart
+            wants = start or ep.auto_restart
         else:
             allowed = clu >= 0.9 or gear == 0
-            wants = u.start or (ep.auto_restart and clu >= 0.9)
+            wants = start or (ep.auto_restart and clu >= 0.9)
         cranking = allowed and wants
         t_eng = ep.starter_torque if cranking else 0.0
         fric_cap = -engine_torque(ep, 0.0, max(rpm, 0.0))
+    return EngineDrive(t_eng, gov_i, fric_cap, cranking)
 
-    # --- wheel loads (dynamic load transfer from the suspension states)
+
+def wheel_loads(s: CarState, p: VehicleParams, d: _Derived) -> tuple[tuple[float, float, float, float], float]:
+    """Body: vertical wheel loads with the dynamic load transfer of the suspension states; the normal weight."""
     b = p.body
     m = d.m
-    sin_g = d.sin_g
-    fxs = s.ax + G * sin_g
+    fxs = s.ax + G * d.sin_g
     fys = s.ay
     w_n = m * G * d.cos_g
     dfp = (b.pitch_stiffness * s.pitch + b.pitch_damping * s.pitch_rate - d.mu_ * fxs * d.hu) / d.L
@@ -701,16 +725,21 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
     dlf = (d.lr / d.L * d.ms * fys * h_rc + b.roll_stiffness_front * mroll + 0.5 * d.mu_ * fys * d.hu) / b.track_front
     dlr = (b.lf / d.L * d.ms * fys * h_rc + (1.0 - b.roll_stiffness_front) * mroll + 0.5 * d.mu_ * fys * d.hu
            ) / b.track_rear
-    fz = (max(fzf - dlf, 0.0), max(fzf + dlf, 0.0), max(fzr - dlr, 0.0), max(fzr + dlr, 0.0))
+    return (max(fzf - dlf, 0.0), max(fzf + dlf, 0.0), max(fzr - dlr, 0.0), max(fzr + dlr, 0.0)), w_n
 
-    # --- tyres at the current state
+
+def tyres(s: CarState, p: VehicleParams, d: _Derived, delta: float, brk: float,
+          fz: tuple[float, float, float, float]) -> TyreForces:
+    """Tyres: slip velocities at each contact patch, Pacejka forces, brake capacities (with ABS)."""
+    tp = p.tire
+    bp = p.brakes
     vx = s.vx
     vy = s.vy
     r = s.yaw_rate
     cd = math.cos(delta)
     sd = math.sin(delta)
     mu_road = p.road.mu
-    ws = (w0, w1, w2, w3)
+    ws = s.wheel_speeds
     fx_t = [0.0, 0.0, 0.0, 0.0]
     fmax = [0.0, 0.0, 0.0, 0.0]
     fy_t = [0.0, 0.0, 0.0, 0.0]
@@ -740,18 +769,30 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
         if bp.abs and abs(vl) > bp.abs_min_speed:
             cap_b = min(cap_b, bp.abs_utilisation * mui * fz[i] * rad)
         bcap[i] = cap_b
+    return TyreForces(fx_t, fy_t, fmax, jac, trail, bcap, cd, sd)
 
-    # --- engine + wheels: linearly implicit, Karnopp stick-slip for brakes, engine friction and clutch
+
+def driveline(s: CarState, p: VehicleParams, d: _Derived, dt: float, g: Gearing, e: EngineDrive, ty: TyreForces
+              ) -> tuple[float, tuple[float, float, float, float], float, bool]:
+    """Powertrain: engine + wheels linearly implicit, Karnopp stick-slip for the brakes, the engine's friction and
+    the clutch; returns the new engine speed, wheel speeds, clutch torque and whether the clutch is locked."""
+    tp = p.tire
+    ep = p.engine
+    rad = tp.radius
+    ws = s.wheel_speeds
+    we = s.engine_speed
+    ratio, cap, fric_cap = g.ratio, g.capacity, e.friction_capacity
+    fx_t, jac, bcap = ty.fx, ty.jacobian, ty.brake_capacity
     iw_dt = tp.wheel_inertia / dt
     mw = [iw_dt + rad * jac[i] for i in range(4)]
     qw = [mw[i] * ws[i] - rad * fx_t[i] for i in range(4)]
     me = ep.inertia / dt
-    qe = me * we + t_eng
+    qe = me * we + e.torque
     t_c = 0.0
     locked = False
     a = 0.0
     if ratio != 0.0 and cap > 0.0:
-        a = 0.5 * ratio * (gbp.efficiency if s.clutch_torque >= 0.0 else d.inv_eta)
+        a = 0.5 * ratio * (p.gearbox.efficiency if s.clutch_torque >= 0.0 else d.inv_eta)
         m0, m1 = mw[0], mw[1]
         q0, q1 = qw[0], qw[1]
         c0, c1 = bcap[0], bcap[1]
@@ -780,8 +821,39 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
           _stick(qw[2], mw[2], bcap[2]), _stick(qw[3], mw[3], bcap[3]))
     if locked:  # slip(T) = 0 to rounding: make the engine follow the gearbox exactly
         we_n = ratio * 0.5 * (wn[0] + wn[1])
+    return we_n, wn, t_c, locked
 
-    # --- body: tyre forces at the new wheel speeds (linearised), explicit Euler
+
+class Planar(NamedTuple):
+    """Body: the planar motion after the step (accelerations of this step, velocities after it)."""
+
+    ax: float
+    ay: float
+    yaw_accel: float
+    vx: float
+    vy: float
+    yaw_rate: float
+
+
+class Sprung(NamedTuple):
+    """Body: pitch and roll of the sprung mass (accelerations of this step, rates and angles after it)."""
+
+    pitch_accel: float
+    roll_accel: float
+    pitch_rate: float
+    roll_rate: float
+    pitch: float
+    roll: float
+
+
+def planar(s: CarState, p: VehicleParams, d: _Derived, dt: float, ty: TyreForces,
+           wn: tuple[float, float, float, float], w_n: float) -> Planar:
+    """Body: tyre forces at the new wheel speeds (linearised), aerodynamic and rolling resistance, explicit
+    Euler of the planar motion."""
+    ws = s.wheel_speeds
+    vx, vy, r = s.vx, s.vy, s.yaw_rate
+    cd, sd = ty.cos_delta, ty.sin_delta
+    fx_t, fy_t, jac, fmax = ty.fx, ty.fy, ty.jacobian, ty.fmax
     sfx = 0.0
     sfy = 0.0
     mz = 0.0
@@ -798,59 +870,41 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
         sfy += fby
         mz += d.wx[i] * fby - d.wy[i] * fbx
     ap = p.aero
+    m = d.m
     f_res = d.k_aero * vx * abs(vx) + ap.rolling_resistance * w_n * min(max(vx / ap.rolling_resistance_speed, -1.0),
                                                                           1.0)
-    ax = (sfx - f_res) / m - G * sin_g
+    ax = (sfx - f_res) / m - G * d.sin_g
     ay = sfy / m
-    rdot = mz / b.izz
-    vx_n = vx + dt * (ax + r * vy)
-    vy_n = vy + dt * (ay - r * vx)
-    r_n = r + dt * rdot
+    rdot = mz / p.body.izz
+    return Planar(ax, ay, rdot, vx + dt * (ax + r * vy), vy + dt * (ay - r * vx), r + dt * rdot)
 
-    # --- sprung mass: pitch and roll (semi-implicit Euler)
+
+def sprung(s: CarState, p: VehicleParams, d: _Derived, dt: float, ax: float, ay: float) -> Sprung:
+    """Body: pitch and roll of the sprung mass (semi-implicit Euler)."""
+    b = p.body
     ms = d.ms
-    fx_sp = ax + G * sin_g
+    fx_sp = ax + G * d.sin_g
     th = s.pitch
     ph = s.roll
     thdd = (-ms * d.hs * fx_sp + ms * G * d.hs * th - b.pitch_stiffness * th - b.pitch_damping * s.pitch_rate) / b.iyy
     phdd = (ms * d.hphi * ay + ms * G * d.hphi * ph - b.roll_stiffness * ph - b.roll_damping * s.roll_rate) / b.ixx
     thd_n = s.pitch_rate + dt * thdd
     phd_n = s.roll_rate + dt * phdd
-    th_n = th + dt * thd_n
-    ph_n = ph + dt * phd_n
+    return Sprung(thdd, phdd, thd_n, phd_n, th + dt * thd_n, ph + dt * phd_n)
 
-    # --- pose
-    psi = s.yaw
-    cpsi = math.cos(psi)
-    spsi = math.sin(psi)
-    cg = d.cos_g
-    x_n = s.x + dt * (vx_n * cpsi - vy_n * spsi) * cg
-    y_n = s.y + dt * (vx_n * spsi + vy_n * cpsi) * cg
-    z_n = s.z_road + dt * vx_n * sin_g
-    psi_n = psi + dt * r_n
 
-    # --- engine run/stall
-    rpm_n = we_n * RPM
-    if not stalled and rpm_n < ep.stall_rpm:
-        stalled = True
-    elif stalled and cranking and rpm_n >= ep.start_rpm:
-        stalled = False
-        gov_i = 0.0
-
-    s_n = CarState(
-        t=s.t + dt, x=x_n, y=y_n, z_road=z_n, yaw=psi_n, vx=vx_n, vy=vy_n, yaw_rate=r_n, roll=ph_n,
-        roll_rate=phd_n, pitch=th_n, pitch_rate=thd_n, wheel_speeds=wn, engine_speed=we_n, stalled=stalled,
-        clutch_locked=locked, clutch_torque=t_c, gear=gear, auto_gear=auto_gear, shift_timer=shift_timer,
-        governor=gov_i, ax=ax, ay=ay,
-    )
-
-    # --- head: specific force and angular velocity in the sprung body's axes
+def head_motion(p: VehicleParams, d: _Derived, pl: Planar, sp: Sprung
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Body: specific force and angular velocity at the driver's head, in the sprung body's axes."""
+    b = p.body
+    th_n, ph_n, thd_n, phd_n = sp.pitch, sp.roll, sp.pitch_rate, sp.roll_rate
+    thdd, phdd, rdot, r_n, ay = sp.pitch_accel, sp.roll_accel, pl.yaw_accel, pl.yaw_rate, pl.ay
     cth = math.cos(th_n)
     sth = math.sin(th_n)
     cph = math.cos(ph_n)
     sph = math.sin(ph_n)
-    fvx = fx_sp
-    fvz = G * cg
+    fvx = pl.ax + G * d.sin_g
+    fvz = G * d.cos_g
     f1x = cth * fvx - sth * fvz  # R_y(θ)ᵀ
     f1z = sth * fvx + cth * fvz
     fcx = f1x  # R_x(φ)ᵀ
@@ -867,20 +921,77 @@ def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, autom
     fcx += thdd * hz - rdot * hy + (oy * oz2 - oz * oy2)
     fcy += rdot * hx - phdd * hz + (oz * ox2 - ox * oz2)
     fcz += phdd * hy - thdd * hx + (ox * oy2 - oy * ox2)
+    return (fcx, fcy, fcz), (ox, oy, oz)
 
-    if cap <= 0.0:
+
+def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, automatic: bool = False
+         ) -> tuple[CarState, Outputs]:
+    """Advance the car by ``dt`` under the controls ``u``; see the module docstring for the equations.
+
+    In order: the powertrain's gear and clutch (:func:`gearing`) and engine torque (:func:`engine_drive`), the
+    wheel loads (:func:`wheel_loads`), the tyres (:func:`tyres`), the driveline's implicit wheel and engine speeds
+    (:func:`driveline`), the body's planar motion (:func:`planar`), pitch and roll (:func:`sprung`), the pose and
+    the head's motion (:func:`head_motion`)."""
+    d = _derived(p)
+    thr = min(max(u.throttle, 0.0), 1.0)
+    brk = min(max(u.brake, 0.0), 1.0)
+    clu = min(max(u.clutch, 0.0), 1.0)
+    sw_max = p.steering.max_road_wheel_angle * p.steering.ratio
+    steer = min(max(u.steer, -sw_max), sw_max)
+    delta = steer / p.steering.ratio
+    sel = max(-1, min(int(u.gear), d.n_gears))
+
+    g = gearing(s, p, d, thr, clu, sel, dt, automatic)
+    e = engine_drive(s, p, thr, clu, g.gear, u.start, dt, automatic)
+    fz, w_n = wheel_loads(s, p, d)
+    ty = tyres(s, p, d, delta, brk, fz)
+    we_n, wn, t_c, locked = driveline(s, p, d, dt, g, e, ty)
+    pl = planar(s, p, d, dt, ty, wn, w_n)
+    sp = sprung(s, p, d, dt, pl.ax, pl.ay)
+
+    # --- pose
+    psi = s.yaw
+    cpsi = math.cos(psi)
+    spsi = math.sin(psi)
+    cg = d.cos_g
+    vx_n, vy_n = pl.vx, pl.vy
+    x_n = s.x + dt * (vx_n * cpsi - vy_n * spsi) * cg
+    y_n = s.y + dt * (vx_n * spsi + vy_n * cpsi) * cg
+    z_n = s.z_road + dt * vx_n * d.sin_g
+    psi_n = psi + dt * pl.yaw_rate
+
+    # --- engine run/stall
+    ep = p.engine
+    stalled = s.stalled
+    gov_i = e.governor
+    rpm_n = we_n * RPM
+    if not stalled and rpm_n < ep.stall_rpm:
+        stalled = True
+    elif stalled and e.cranking and rpm_n >= ep.start_rpm:
+        stalled = False
+        gov_i = 0.0
+
+    s_n = CarState(
+        t=s.t + dt, x=x_n, y=y_n, z_road=z_n, yaw=psi_n, vx=vx_n, vy=vy_n, yaw_rate=pl.yaw_rate, roll=sp.roll,
+        roll_rate=sp.roll_rate, pitch=sp.pitch, pitch_rate=sp.pitch_rate, wheel_speeds=wn, engine_speed=we_n,
+        stalled=stalled, clutch_locked=locked, clutch_torque=t_c, gear=g.gear, auto_gear=g.auto_gear,
+        shift_timer=g.shift_timer, governor=gov_i, ax=pl.ax, ay=pl.ay,
+    )
+    head_f, head_w = head_motion(p, d, pl, sp)
+    if g.capacity <= 0.0:
         cstate = "open"
-    elif ratio == 0.0 or locked:
+    elif g.ratio == 0.0 or locked:
         cstate = "locked"
     else:
         cstate = "slipping"
-    m_al = -((trail[0] + tp.mechanical_trail) * fy_t[0] + (trail[1] + tp.mechanical_trail) * fy_t[1])
+    tp = p.tire
+    m_al = -((ty.trail[0] + tp.mechanical_trail) * ty.fy[0] + (ty.trail[1] + tp.mechanical_trail) * ty.fy[1])
     out = Outputs(
-        x=x_n, y=y_n, z=z_n + d.hs, yaw=math.remainder(psi_n, 2.0 * math.pi), pitch=th_n - p.road.grade, roll=ph_n,
-        vx=vx_n, vy=vy_n, yaw_rate=r_n, pitch_rate=thd_n, roll_rate=phd_n, ax=ax, ay=ay, speed=math.hypot(vx_n, vy_n),
-        head_specific_force=(fcx, fcy, fcz), head_angular_velocity=(ox, oy, oz), engine_rpm=max(rpm_n, 0.0),
-        gear=gear, clutch_state=cstate, stalled=stalled, wheel_speeds=wn, aligning_torque=m_al, steer=steer,
-        road_wheel_angle=delta,
+        x=x_n, y=y_n, z=z_n + d.hs, yaw=math.remainder(psi_n, 2.0 * math.pi), pitch=sp.pitch - p.road.grade,
+        roll=sp.roll, vx=vx_n, vy=vy_n, yaw_rate=pl.yaw_rate, pitch_rate=sp.pitch_rate, roll_rate=sp.roll_rate,
+        ax=pl.ax, ay=pl.ay, speed=math.hypot(vx_n, vy_n), head_specific_force=head_f, head_angular_velocity=head_w,
+        engine_rpm=max(rpm_n, 0.0), gear=g.gear, clutch_state=cstate, stalled=stalled, wheel_speeds=wn,
+        aligning_torque=m_al, steer=steer, road_wheel_angle=delta,
     )
     return s_n, out
 
