@@ -27,7 +27,7 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
     for i in range(n):
         qi, wi = float(q[i]), float(w[i])
         t0 = time.perf_counter()
-        s, _ = ctl.step(s, qi, wi, -60.0, 16.7, p)
+        s, _ = ctl.step(s, ctl.HapticsInput(qi, wi, -60.0, 16.7), p)
         times[i] = time.perf_counter() - t0
     p50, p99 = np.percentile(times * 1e6, [50, 99])
     rows.append(Row(NAME, "controller step p50", round(float(p50), 2), "µs",

@@ -120,6 +120,15 @@ class ControllerState(NamedTuple):
     po: PassivityState  # passivity observer/controller
 
 
+class HapticsInput(NamedTuple):
+    """One sample of the controller's inputs (the shape of the cueing cores' ``step(s, u, p)``)."""
+
+    wheel_angle: float  # [rad] measured (Kalman-filtered) steering-wheel angle, counter-clockwise +
+    wheel_velocity: float  # [rad/s]
+    aligning: float  # [N·m] aligning moment of the front tyres (vehicle/state.aligning_torque)
+    speed: float  # [m/s] vehicle speed
+
+
 class Output(NamedTuple):
     torque: float  # [N·m] motor torque command, counter-clockwise +
     injected_damping: float  # [N·m·s/rad] α of the passivity controller at this sample
@@ -178,9 +187,9 @@ def initial_state(p: HapticsParams, wheel_angle: float = 0.0, aligning: float = 
     return ControllerState(pinion, 0.0, torque, wheel_angle, 0.0, passivity.initial_state(stored))
 
 
-def step(s: ControllerState, wheel_angle: float, wheel_velocity: float, aligning: float, speed: float,
-         p: HapticsParams) -> tuple[ControllerState, Output]:
+def step(s: ControllerState, u: HapticsInput, p: HapticsParams) -> tuple[ControllerState, Output]:
     """One sample: observe the last interval's energy, integrate the virtual rack over the next, command τ."""
+    wheel_angle, wheel_velocity, aligning, speed = u
     lp, cp = p.linkage, p.controller
     dt = cp.dt
     # passivity observer: energy in over the interval that just ended (wheel port + road port)
@@ -249,7 +258,7 @@ def run(u: ArrayLike, p: HapticsParams, s: ControllerState | None = None
     state = initial_state(p) if s is None else s
     out = np.empty((a.shape[0], len(RUN_COLUMNS)))
     for i, (q, w, m, v) in enumerate(a.tolist()):
-        state, o = step(state, q, w, m, v, p)
+        state, o = step(state, HapticsInput(q, w, m, v), p)
         out[i] = (o.torque, o.injected_damping, o.energy, o.column_torque, float(o.saturated), state.pinion,
                   state.pinion_rate)
     return out, state

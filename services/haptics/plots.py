@@ -68,7 +68,7 @@ def simulate_wheel_return(p: HapticsParams | None = None, *, speed_kmh: float = 
     grip = 0.0                                    # exactly on its target (PID)
     for i in range(n):
         t = i * dt
-        hs, o = ctl.step(hs, ps.position, ps.velocity, m_al, speed, p)
+        hs, o = ctl.step(hs, ctl.HapticsInput(ps.position, ps.velocity, m_al, speed), p)
         if t < release_s:
             err = target * min(t / 0.5, 1.0) - ps.position
             grip += i_hand * err * dt

@@ -68,7 +68,7 @@ class HapticsRunner:
         if self.state is None:
             self.state = ctl.initial_state(self.params, axis.position, 0.0, torque=self.torque)
         t0 = time.perf_counter()
-        self.state, out = ctl.step(self.state, axis.position, axis.velocity, m, v, self.params)
+        self.state, out = ctl.step(self.state, ctl.HapticsInput(axis.position, axis.velocity, m, v), self.params)
         us = (time.perf_counter() - t0) * 1e6
         self.step_us = us
         self.max_step_us = max(self.max_step_us, us)

@@ -81,7 +81,7 @@ def test_adversarial_hand_keeps_wheel_speed_bounded_and_loop_passive(
     max_work = 0.0
     for kind, h, n in segs:
         for _ in range(n):
-            hs, o = ctl.step(hs, ps.position, ps.velocity, m_al, speed, P)
+            hs, o = ctl.step(hs, ctl.HapticsInput(ps.position, ps.velocity, m_al, speed), P)
             if kind == "pump":
                 hand = abs(h) * (1.0 if ps.velocity >= 0 else -1.0)
             elif kind == "brake":

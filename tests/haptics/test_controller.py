@@ -24,7 +24,7 @@ def hold(p: HapticsParams, angle: float, aligning: float, speed: float, n: int =
     s = ctl.initial_state(p, angle) if s is None else s
     o = None
     for _ in range(n):
-        s, o = ctl.step(s, angle, 0.0, aligning, speed, p)
+        s, o = ctl.step(s, ctl.HapticsInput(angle, 0.0, aligning, speed), p)
     assert o is not None
     return s, o
 
@@ -83,7 +83,7 @@ def test_steering_against_the_moment_costs_more_than_holding(m: float) -> None:
         q = 0.0
         o = None
         for _ in range(2000):
-            s, o = ctl.step(s, q, vel, m, speed, P)
+            s, o = ctl.step(s, ctl.HapticsInput(q, vel, m, speed), P)
             q += vel * P.controller.dt
         assert o is not None
         results[sign] = abs(o.torque)
@@ -116,7 +116,7 @@ def test_coulomb_friction_is_felt_at_low_speed() -> None:
     s = ctl.initial_state(P)
     q, w = 0.0, 0.2
     for _ in range(1000):
-        s, o = ctl.step(s, q, w, 0.0, 0.0, P)
+        s, o = ctl.step(s, ctl.HapticsInput(q, w, 0.0, 0.0), P)
         q += w * 0.001
     b = LP.rack_damping + P.controller.damping_standstill + LP.wheel_damping
     assert -o.torque == pytest.approx(LP.rack_coulomb * math.tanh(w / P.controller.friction_velocity) + b * w,
@@ -142,7 +142,7 @@ def test_torque_rate_limit() -> None:
     prev = 0.0
     seen_sat = False
     for _ in range(50):
-        s, o = ctl.step(s, 0.0, 0.0, -200.0 * LP.ratio, 0.0, P)
+        s, o = ctl.step(s, ctl.HapticsInput(0.0, 0.0, -200.0 * LP.ratio, 0.0), P)
         assert abs(o.torque - prev) <= cp.torque_rate_max * cp.dt + 1e-12
         assert abs(o.torque) <= cp.torque_max
         seen_sat |= o.saturated
@@ -160,7 +160,7 @@ def test_run_equals_step_loop_and_halves() -> None:
     s = ctl.initial_state(P)
     rows = []
     for q, w, m, v in u.tolist():
-        s, o = ctl.step(s, q, w, m, v, P)
+        s, o = ctl.step(s, ctl.HapticsInput(q, w, m, v), P)
         rows.append(o.torque)
     assert np.array_equal(y[:, 0], np.array(rows)) and s == sf
     y1, s1 = ctl.run(u[:250], P)
