@@ -17,7 +17,9 @@
 from __future__ import annotations
 
 import argparse
+import collections
 from dataclasses import dataclass
+from typing import Any
 
 import can
 from can.interfaces.udp_multicast import UdpMulticastBus
@@ -114,6 +116,35 @@ def open_bus(opts: CanOptions) -> can.BusABC:
     if opts.interface == "socketcan":
         return can.Bus(interface="socketcan", channel=opts.channel)
     return can.Bus(interface="virtual", channel=opts.channel, receive_own_messages=False)
+
+
+class LockstepBus(can.BusABC):
+    """One end of an in-process pair of CAN buses for lock-step stepping (a python-can backend: ``BusABC`` with
+    ``send`` and ``_recv_internal``): a frame sent on one end is received on the other, in order, with no thread
+    and no copy. python-can's ``virtual`` bus deep-copies every frame into a queue (37 µs per frame here against
+    1.4 µs); minisim's senders never modify a frame after sending it, so none needs copying.
+    :meth:`pair` makes the two ends."""
+
+    def __init__(self, channel: Any = "lockstep", **kwargs: Any) -> None:
+        self.peer: LockstepBus | None = None
+        self.queue: collections.deque[can.Message] = collections.deque()
+        self.channel_info = f"lockstep {channel}"
+        super().__init__(channel=channel, **kwargs)
+
+    @classmethod
+    def pair(cls, channel: str = "lockstep") -> tuple[LockstepBus, LockstepBus]:
+        a, b = cls(channel), cls(channel)
+        a.peer, b.peer = b, a
+        return a, b
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.peer is None:
+            raise can.CanOperationError("lockstep bus without a peer")
+        self.peer.queue.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        q = self.queue
+        return (q.popleft(), False) if q else (None, False)
 
 
 def drain(bus: can.BusABC, max_frames: int = 10_000) -> tuple[list[can.Message], int]:

@@ -104,12 +104,15 @@ class McapSink:
         self._seq[key] = 0
         return cid
 
-    def write(self, key: str, payload: bytes, encoding: str, recv_ns: int) -> bool:
-        """Write one sample; False (and counted as malformed) for an undecodable minisim payload."""
+    def write(self, key: str, payload: bytes, encoding: str, recv_ns: int, publish_ns: int | None = None) -> bool:
+        """Write one sample; False (and counted as malformed) for an undecodable minisim payload. A writer that
+        encoded the message itself passes its ``stamp_ns`` as ``publish_ns`` (no decode to find it)."""
         cid = self._channel(key, encoding)
         count = self.counts[key]
-        publish_ns = recv_ns
-        if count.schema != "(raw)":
+        if publish_ns is None and count.schema == "(raw)":
+            publish_ns = recv_ns
+        elif publish_ns is None:
+            publish_ns = recv_ns
             try:
                 stamp = _stamp_decoder.decode(payload)
             except (msgspec.DecodeError, msgspec.ValidationError):

@@ -168,7 +168,7 @@ class Cabin:
             self.seat = SeatRunner(seat_cueing.params_for("seat", o.condition, 1.0 / o.seat_hz),
                                    o.condition or "full")
             self.haptics = HapticsRunner(hp)
-            self.chain = DriveChain(o.gateway, seed=o.seed)
+            self.chain = DriveChain(o.gateway, seed=o.seed, bus="lockstep")
         except BaseException:
             self.world.close()
             raise
@@ -190,7 +190,7 @@ class Cabin:
         f.counts[key] = f.counts.get(key, 0) + 1
         if self.sink is not None:
             t0 = time.perf_counter_ns()
-            self.sink.write(key, messages.encode(msg), "application/json", msg.stamp_ns)
+            self.sink.write(key, messages.encode(msg), "application/json", msg.stamp_ns, msg.stamp_ns)
             self.wall_ns["record"] += time.perf_counter_ns() - t0   # counted in its part too
 
     def step(self, k: int) -> None:

@@ -1,5 +1,10 @@
-"""The drive chain in lock-step: the gateway core and the emulated drives on one python-can ``virtual`` bus,
-stepped SYNC by SYNC on a simulated clock — no sleeps, no wall clock, no threads for timing.
+"""The drive chain in lock-step: the gateway core and the emulated drives on one in-process CAN bus, stepped SYNC
+by SYNC on a simulated clock — no sleeps, no wall clock, no threads for timing.
+
+The bus is a python-can backend either way: ``bus="lockstep"`` (default, :class:`~services.common.canbus.
+LockstepBus`: a pair of ends, no copy, no thread) or ``bus="virtual"`` (python-can's own in-process bus, which
+deep-copies every frame: 25× slower per frame). The gateway and the drives see the same frames on both
+(tests/gateway_can/test_lockstep.py checks it).
 
 Each :meth:`DriveChain.step` (one SYNC period ``dt``):
 
@@ -25,7 +30,7 @@ from typing import TypeVar
 
 import can
 
-from services.common.canbus import drain
+from services.common.canbus import LockstepBus, drain
 from services.drives import objects as ob
 from services.drives.axes import make_axes
 from services.drives.bus import DriveBus
@@ -50,14 +55,21 @@ class DriveChain:
                  limits: tuple[safety.AxisLimits, safety.AxisLimits, safety.TorqueLimits] | None = None,
                  platform: tuple[plant.RailParams, plant.SeatParams, plant.WheelParams] | None = None,
                  master: MasterConfig | None = None, seed: int = 0, drive_axes: Sequence[DriveAxis] | None = None,
-                 drive_names: Sequence[str] | None = None) -> None:
+                 drive_names: Sequence[str] | None = None, bus: str = "lockstep") -> None:
         self.opts = opts or GatewayOptions()
         self.dt = self.opts.dt
         self.k = 0
         """SYNC periods stepped; the clock is ``k·dt``."""
         channel = f"minisim-drive-chain-{next(_channels)}"
-        self.gw_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        self.dr_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self.gw_bus: can.BusABC
+        self.dr_bus: can.BusABC
+        if bus == "virtual":
+            self.gw_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+            self.dr_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        elif bus == "lockstep":
+            self.gw_bus, self.dr_bus = LockstepBus.pair(channel)
+        else:
+            raise ValueError(f"bus must be 'virtual' or 'lockstep', got {bus!r}")
         params = platform or plant.load_platform()
         if drive_axes is None:
             drive_axes = make_axes(drive_names or axes, seed=seed)
@@ -71,6 +83,8 @@ class DriveChain:
         self.dropped = 0
         self.sent: list[can.Message] = []
         """The frames the gateway sent in the last step."""
+        self.received: list[can.Message] = []
+        """The frames the gateway took in the last step (the drives' answers to the step before)."""
         self.drives.boot()
 
     def clock(self) -> float:
@@ -135,7 +149,8 @@ class DriveChain:
         self.k += 1
         now = self.t
         self.drives.tick(now)
-        out = self.gateway.step(now, setpoints or {}, self._from_drives())
+        self.received = self._from_drives()
+        out = self.gateway.step(now, setpoints or {}, self.received)
         for f in out:
             self.gw_bus.send(f)
         self.drives.pump()

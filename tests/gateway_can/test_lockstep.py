@@ -1,6 +1,6 @@
-"""Every mode and transition of the gateway core, with the drive emulator, in lock-step over python-can's virtual
-bus (:class:`~services.cosim.drive_chain.DriveChain`): the clock is the SYNC count, nothing waits on wall time
-except the SDO timeout of the boot-retry test.
+"""Every mode and transition of the gateway core, with the drive emulator, in lock-step over an in-process CAN bus
+(:class:`~services.cosim.drive_chain.DriveChain`; the last test shows python-can's virtual bus carries the same
+frames): the clock is the SYNC count, nothing waits on wall time except the SDO timeout of the boot-retry test.
 
 The limits are those of ``config/gateway.toml`` (the envelope's bounds are read from them, not restated).
 """
@@ -325,15 +325,17 @@ def test_a_drive_that_never_boots_leaves_the_gateway_in_fault_with_the_healthy_a
         assert wheel.state == "offline" and "no boot-up" in wheel.fault
 
 
-def test_two_runs_send_the_same_frames() -> None:
-    def frames() -> list[tuple[int, bytes]]:
+def test_two_runs_send_the_same_frames_on_either_bus() -> None:
+    """Deterministic, and python-can's virtual bus carries exactly what the lock-step pair does."""
+    def frames(bus: str) -> list[tuple[int, bytes]]:
         out: list[tuple[int, bytes]] = []
-        with DriveChain(seed=3) as c:
+        with DriveChain(seed=3, bus=bus) as c:
             c.boot()
             sp = Setpoint(lambda t: 0.1 * math.sin(t))
             for _ in range(1500):
                 out += [(f.arbitration_id, bytes(f.data)) for f in c.step(sp(c.t + c.dt))]
+                out += [(f.arbitration_id, bytes(f.data)) for f in c.received]
         return out
 
-    a, b = frames(), frames()
-    assert len(a) > 1500 * 4 and a == b
+    a, b, v = frames("lockstep"), frames("lockstep"), frames("virtual")
+    assert len(a) > 1500 * 10 and a == b == v
