@@ -487,7 +487,8 @@ class DriveBus:
             due = nxt.get(s.id)
             if due is None:
                 due = nxt[s.id] = t + ms / 1000.0
-            if t >= due and not self.heartbeat_paused:       # paused: overdue, sent at once when resumed
+            # 1 ns of slack: deadlines summed in floats must not slip a tick of a simulated clock
+            if t + 1e-9 >= due and not self.heartbeat_paused:   # paused: overdue, sent at once when resumed
                 self.send(0x700 + s.id, bytes([s.nmt]))
                 due = nxt[s.id] = max(due + ms / 1000.0, t)   # absolute deadlines, no burst after a stall
             wait = min(wait, due - t)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 import canopen
+import numpy as np
 import pytest
 from can.interfaces.udp_multicast import UdpMulticastBus
 from canopen.network import MessageListener
@@ -186,22 +187,6 @@ def test_emcy_on_following_error_and_fault_reset(procs: list[Proc]) -> None:
         assert struct.unpack("<HB5s", m.wait(0x81, 2)[1])[0] == 0x0000       # EMCY error reset
 
 
-def test_heartbeat_periods_by_count(procs: list[Proc]) -> None:
-    with running(procs) as m:
-        rail, seat = m.node("rail"), m.node("seat")
-        rail.sdo[ob.PRODUCER_HEARTBEAT].raw = 10
-        seat.sdo[ob.PRODUCER_HEARTBEAT].raw = 50
-        r0, s0 = m.count(0x701), m.count(0x702)
-        m.wait(0x701, r0 + 100)                   # 100 rail heartbeats …
-        seat_n = m.count(0x702) - s0               # … and the seat, at a fifth of the rate, ~20 in the same time
-        assert 14 <= seat_n <= 26
-        assert set(m.wait(0x701, 1)[r0:]) == {b"\x7f"}                        # pre-operational
-        seat.sdo[ob.PRODUCER_HEARTBEAT].raw = 0                              # 0 switches it off
-        s1 = m.count(0x702)
-        m.wait(0x701, m.count(0x701) + 30)
-        assert m.count(0x702) - s1 <= 1
-
-
 def test_heartbeat_consumer_timeout_and_nmt_reset(procs: list[Proc]) -> None:
     with running(procs) as m:
         rn = m.node("seat")
@@ -298,3 +283,43 @@ def test_sync_counter_gaps_are_counted_as_lost_syncs() -> None:
         assert drives.counters.syncs_lost == 2
     finally:
         bus.shutdown()
+
+
+def test_heartbeat_periods_exactly_on_the_drives_clock() -> None:
+    """The heartbeat producer in drive time (DriveBus.tick with a simulated clock): 0x1017 ms apart, each node on
+    its own period, 0 switches it off, a written period acts at once."""
+    from services.common.canbus import LockstepBus
+    from services.drives.axes import make_axes
+    from services.drives.bus import DriveBus
+
+    now = [0.0]
+    master, end = LockstepBus.pair()
+    drives = DriveBus(end, make_axes(["rail", "seat"]), clock=lambda: now[0])
+    drives.boot()
+    assert [(m.arbitration_id, bytes(m.data)) for m in iter(lambda: master.recv(0.0), None)] == \
+        [(0x701, b"\x00"), (0x702, b"\x00")]              # the boot-up messages
+    rail, seat = drives.slaves
+    rail.heartbeat_ms, seat.heartbeat_ms = 10, 50
+    times: dict[int, list[float]] = {0x701: [], 0x702: []}
+    for k in range(1, 1001):                               # 1 s in 1 ms ticks
+        now[0] = k * 1e-3
+        drives.tick()
+        for m in iter(lambda: master.recv(0.0), None):
+            if m.arbitration_id in times:
+                assert bytes(m.data) == b"\x7f"                # pre-operational
+                times[m.arbitration_id].append(round(now[0], 6))
+    # the first one a period after the producer first looks (t = 1 ms), then every period, to the tick
+    assert times[0x701][0] == 0.011 and times[0x702][0] == 0.051
+    assert len(times[0x701]) == 99 and len(times[0x702]) == 19
+    assert np.allclose(np.diff(times[0x701]), 0.010) and np.allclose(np.diff(times[0x702]), 0.050)
+    seat.heartbeat_ms = 0
+    n = len(times[0x702])
+    for k in range(1001, 1201):
+        now[0] = k * 1e-3
+        drives.tick()
+        for m in iter(lambda: master.recv(0.0), None):
+            if m.arbitration_id in times:
+                times[m.arbitration_id].append(now[0])
+    assert len(times[0x702]) == n and len(times[0x701]) == 99 + 20
+    master.shutdown()
+    end.shutdown()
