@@ -23,6 +23,7 @@ is served the same way at the next step.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -76,6 +77,7 @@ class DriveChain:
         self.drives = DriveBus(self.dr_bus, drive_axes, clock=self.clock)
         self.axes = {a.axis: a for a in drive_axes}
         cfg = master or MasterConfig(axes=tuple(axes))
+        cfg = dataclasses.replace(cfg, cycle_us=round(1e6 / self.opts.sync_hz))
         self.master = Master(self.gw_bus, cfg, clock=self.clock)
         self.gateway = Gateway(self.master, limits or safety.load_limits(), self.opts, params)
         self.to_gateway: Callable[[can.Message], bool] | None = None

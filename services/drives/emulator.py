@@ -105,7 +105,7 @@ PARAMETERS: tuple[tuple[int, int], ...] = (
     (ob.QUICK_STOP_OPTION, 0), (ob.FOLLOWING_ERROR_WINDOW, 0), (ob.FOLLOWING_ERROR_TIMEOUT, 0), (ob.MAX_TORQUE, 0),
     (ob.RATED_CURRENT, 0), (ob.RATED_TORQUE, 0), (ob.SOFTWARE_POSITION_LIMIT, 1), (ob.SOFTWARE_POSITION_LIMIT, 2),
     (ob.QUICK_STOP_DECELERATION, 0), (ob.ENCODER_RESOLUTION, 1), (ob.ENCODER_RESOLUTION, 2), (ob.GEAR_RATIO, 1),
-    (ob.GEAR_RATIO, 2), (ob.FEED_CONSTANT, 1), (ob.FEED_CONSTANT, 2), (0x1006, 0),
+    (ob.GEAR_RATIO, 2), (ob.FEED_CONSTANT, 1), (ob.FEED_CONSTANT, 2), (ob.COMM_CYCLE_PERIOD, 0),
 )
 _NOISE_BLOCK = 4096
 _I32 = (-(1 << 31), (1 << 31) - 1)
@@ -196,7 +196,7 @@ class DriveAxis:
             rated_current=max(g((ob.RATED_CURRENT, 0), 1000), 1) / 1000.0,
             rated_torque=max(g((ob.RATED_TORQUE, 0), 1000), 1) / 1000.0)
         self.q = self.scale.per_increment
-        period_us = g((0x1006, 0), 1000) or 1000
+        period_us = g((ob.COMM_CYCLE_PERIOD, 0), 1000) or 1000
         self.dt = period_us * 1e-6
         self.inertia = 1.0 / plant.torque_to_accel(self.p)
         self.max_torque = g((ob.MAX_TORQUE, 0), 1000) / 1000.0 * self.scale.rated_torque

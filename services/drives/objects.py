@@ -47,6 +47,7 @@ ERROR_REGISTER = 0x1001          # U8
 COB_ID_SYNC = 0x1005             # U32
 DEVICE_NAME = 0x1008
 COB_ID_EMCY = 0x1014             # U32, 0x80 + node id
+COMM_CYCLE_PERIOD = 0x1006       # U32 [µs]: the SYNC period; the emulated drive advances this much per SYNC
 CONSUMER_HEARTBEAT = 0x1016      # ARRAY U32: bits 16..23 node id, 0..15 time [ms]
 PRODUCER_HEARTBEAT = 0x1017      # U16 [ms]
 IDENTITY = 0x1018

@@ -100,6 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             listeners = [_CabinListener(decoder)] if decoder is not None else []
             master = Master(bus, MasterConfig(axes=tuple(names), eds_dir=args.eds_dir,
+                                              cycle_us=round(1e6 / args.sync_hz),
                                               heartbeat_ms=args.heartbeat_ms), listeners=listeners)
             try:
                 gw = Gateway(master, limits, gopts, platform)

@@ -15,6 +15,7 @@ Boot-up of one node (:meth:`Master.configure`, CiA 301 §7.3 "network management
    COB-ID bit 31, sub-index 0 of the mapping to 0, the entries, sub-index 0 to the count, then the COB-ID with bit
    31 cleared), transmission type 1 (synchronous, every SYNC); read back and checked;
 5. modes of operation 0x6060 (8 CSP rail/seat, 10 CST wheel), checked in 0x6061; producer heartbeat 0x1017;
+   the SYNC period 0x1006 (read back);
 6. NMT start (operational), sent with the next cycle's frames, before its SYNC (:meth:`Master.cycle`).
 
 The CiA 402 enable sequence runs in the cyclic path, by the controlword in the RPDO, with the statusword from the
@@ -282,6 +283,9 @@ class MasterConfig:
     eds_dir: str | Path | None = None
     heartbeat_ms: int = 20
     """Producer heartbeat time written to 0x1017 of every drive [ms] (the CLI's --heartbeat-ms default)."""
+    cycle_us: int = 1000
+    """SYNC period [µs] written to 0x1006 of every drive at boot (the gateway's --sync-hz): a drive that
+    interpolates its CSP targets, and the emulated one, advance this much per SYNC."""
     heartbeat_factor: float = 5.0
     # 3 periods (60 ms at 20 ms) was seen to lapse in CI on a loaded 2-CPU machine while the drives were healthy:
     # the emulator's heartbeat thread was not scheduled for 60 ms. 5 periods: a dead drive is seen within 100 ms.
@@ -442,6 +446,9 @@ class Master:
             if shown != link.mode:
                 raise MasterError(f"{name}: mode of operation {link.mode} refused (0x6061 shows {shown})")
             node.sdo[ob.PRODUCER_HEARTBEAT].raw = self.cfg.heartbeat_ms
+            node.sdo[ob.COMM_CYCLE_PERIOD].raw = self.cfg.cycle_us
+            if int(node.sdo[ob.COMM_CYCLE_PERIOD].raw) != self.cfg.cycle_us:
+                raise MasterError(f"{name}: SYNC period {self.cfg.cycle_us} µs refused (0x1006)")
         except MasterError:
             raise
         except (canopen.SdoCommunicationError, canopen.SdoAbortedError, ob.PdoMappingError, can.CanError) as exc:

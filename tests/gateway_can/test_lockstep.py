@@ -339,3 +339,36 @@ def test_two_runs_send_the_same_frames_on_either_bus() -> None:
 
     a, b, v = frames("lockstep"), frames("lockstep"), frames("virtual")
     assert len(a) > 1500 * 10 and a == b == v
+
+
+@pytest.mark.parametrize("sync_hz", [250.0, 500.0])
+def test_a_slower_sync_moves_the_platform_in_the_same_time(sync_hz: float) -> None:
+    """The SYNC period goes to the drives at boot (0x1006): at 250 or 500 Hz the emulated rail advances one period
+    per SYNC and follows a 0.2 m, 0.5 Hz sine on the same clock as at 1 kHz."""
+    opts = GatewayOptions(sync_hz=sync_hz, state_every=1)
+    with DriveChain(opts) as c:
+        running(c)
+        assert c.axes["rail"].dt == pytest.approx(1.0 / sync_hz)
+        t0 = c.t
+        f = lambda t: 0.2 * math.sin(math.pi * (t - t0)) if t > t0 else 0.0   # noqa: E731
+        count = [0]
+
+        def sp(t: float) -> Setpoints:
+            count[0] += 1
+            h = 1e-5
+            return {"rail": (count[0], t, f(t), (f(t + h) - f(t - h)) / (2 * h))}
+
+        n = round(6.0 * sync_hz)
+        enc, ref = [], []
+        for _ in range(n):
+            c.step(sp(c.t + c.dt))
+            tau = c.gateway.axes["rail"].inp.tau
+            enc.append(c.axes["rail"].state.position)
+            ref.append(f(tau) if tau is not None else 0.0)
+        assert c.gateway.mode == "running"
+        e = np.array(enc[-round(4 * sync_hz):]) - np.array(ref[-round(4 * sync_hz):])
+        rms = float(np.sqrt(np.mean(e ** 2)))
+        # within 3 mm of the played setpoint at its own time: the envelope's lag (≈ 1.2 mm, see the tracking test)
+        # and one period of servo delay at 0.6 m/s at most
+        assert rms < 0.003 + 0.63 / sync_hz, rms
+        assert max(abs(x) for x in enc) > 0.19                # the whole amplitude: not advancing at a quarter
