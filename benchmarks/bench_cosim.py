@@ -17,15 +17,18 @@ from benchmarks.common import Report, Row, no_report
 NAME = "cosim"
 
 
-def _measure(duration: float) -> dict[str, Any]:
+def _measure(duration: float, sync_hz: float = 1000.0, cueing_hz: float | None = None,
+             seat_hz: float = 1000.0) -> dict[str, Any]:
     import logging
 
     from services.common.record import McapSink
     from services.cosim.cabin import Cabin, CosimOptions
+    from services.gateway_can.gateway import GatewayOptions
 
     logging.getLogger("canopen").setLevel(logging.WARNING)
     with tempfile.TemporaryDirectory() as d:
-        cabin = Cabin(CosimOptions(duration=duration))
+        gw = GatewayOptions(sync_hz=sync_hz, state_every=max(1, round(sync_hz / 250.0)))
+        cabin = Cabin(CosimOptions(duration=duration, gateway=gw, cueing_hz=cueing_hz, seat_hz=seat_hz))
         sink = McapSink(Path(d) / "bench.mcap")
         cabin.sink = sink
         try:
@@ -45,6 +48,8 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
     report(f"platoon, {duration:g} s simulated")
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         r = pool.apply(_measure, (duration,))
+        report("the same at SYNC 250 Hz, cueing and seat 250 Hz")
+        low = pool.apply(_measure, (duration, 250.0, 250.0, 250.0))
     ratio = r["simulated"] / r["wall"]
     rows = [Row(NAME, "speed", round(ratio, 2), "× real time",
                 f"platoon {r['simulated']:g} s, live rates (vehicle 1 kHz, SYNC 1 kHz), MCAP on; verdict "
@@ -58,4 +63,10 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
                         f"{100 * ns / total:.0f} % of a tick"))
     rows.append(Row(NAME, "tick: MCAP encode + write", round(record / ticks / 1e3, 1), "µs",
                     f"inside the parts above; {r['messages'] / r['simulated']:.0f} messages per simulated s"))
+    rows.append(Row(NAME, "speed at SYNC/cueing/seat 250 Hz", round(low["simulated"] / low["wall"], 2), "× real time",
+                    f"vehicle and haptics still 1 kHz; verdict {'ok' if low['ok'] else 'NOT ok'}"))
+    lp: dict[str, int] = low["parts"]
+    lp.pop("record", None)
+    top = max(lp.items(), key=lambda kv: kv[1])
+    rows.append(Row(NAME, "  its largest part", round(top[1] / low["ticks"] / 1e3, 1), "µs", top[0]))
     return rows

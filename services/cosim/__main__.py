@@ -23,6 +23,7 @@ from services.common.cli import Parser, UsageError, parse, positive_float, run_c
 from services.common.record import McapSink
 from services.cueing import algorithms
 from services.driver import models as driver_models
+from services.gateway_can.gateway import GatewayOptions
 
 
 def parser(prog: str = "minisim cosim") -> Parser:
@@ -39,6 +40,12 @@ def parser(prog: str = "minisim cosim") -> Parser:
     p.add_argument("--seed", type=int, default=0, help="seed of SUMO, the driver's noise and the sensors (0)")
     p.add_argument("--output", required=True, metavar="RUN.mcap", help="the recording to write")
     p.add_argument("--summary", default=None, metavar="S.json", help="write the summary here (default: stdout)")
+    r = p.add_argument_group("rates (the live services' defaults; other values to try the rates of a cabin)")
+    r.add_argument("--sync-hz", type=positive_float, default=GatewayOptions().sync_hz, metavar="HZ",
+                   help=f"the gateway's SYNC rate ({GatewayOptions().sync_hz:g})")
+    r.add_argument("--cueing-hz", type=positive_float, default=None, metavar="HZ",
+                   help="the cueing's rate (1000, 100 for mpc)")
+    r.add_argument("--seat-hz", type=positive_float, default=1000.0, metavar="HZ", help="the seat's rate (1000)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no closing line")
     return p
 
@@ -62,11 +69,16 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise UsageError(f"--output {out}: folder {out.parent} does not exist")
+    sync = args.sync_hz
+    state_every = max(1, round(sync / 250.0))         # drives/state at 250 Hz, as the live gateway's default
     o = CosimOptions(scenario=args.scenario, condition=args.condition, algorithm=args.algorithm,
-                     driver=args.driver, profile=args.profile, duration=args.duration, seed=args.seed)
+                     driver=args.driver, profile=args.profile, duration=args.duration, seed=args.seed,
+                     cueing_hz=args.cueing_hz, seat_hz=args.seat_hz,
+                     gateway=GatewayOptions(sync_hz=sync, state_every=state_every))
     meta = {"source": "minisim cosim", "options": msgspec.json.encode(
         {"scenario": o.scenario, "condition": o.condition, "algorithm": o.algorithm, "driver": o.driver,
-         "profile": o.profile, "duration_s": o.duration, "seed": o.seed}).decode()}
+         "profile": o.profile, "duration_s": o.duration, "seed": o.seed, "sync_hz": sync,
+         "cueing_hz": args.cueing_hz, "seat_hz": args.seat_hz}).decode()}
     try:
         cabin = Cabin(o)
     except ValueError as exc:

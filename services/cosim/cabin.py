@@ -328,7 +328,9 @@ class Cabin:
         return {
             "ok": ok,
             "options": {"scenario": o.scenario, "condition": o.condition, "algorithm": o.algorithm,
-                        "driver": o.driver, "profile": o.profile, "duration_s": o.duration, "seed": o.seed},
+                        "driver": o.driver, "profile": o.profile, "duration_s": o.duration, "seed": o.seed,
+                        "sync_hz": o.gateway.sync_hz, "cueing_hz": o.vehicle_hz / self.e_cueing,
+                        "seat_hz": o.vehicle_hz / self.e_seat},
             "simulated_s": round(dur, 6),
             "gateway": {
                 "mode": g.mode, "running_from_s": f.first_running, "stayed_running": stayed,

@@ -350,7 +350,10 @@ def test_a_slower_sync_moves_the_platform_in_the_same_time(sync_hz: float) -> No
         running(c)
         assert c.axes["rail"].dt == pytest.approx(1.0 / sync_hz)
         t0 = c.t
-        f = lambda t: 0.2 * math.sin(math.pi * (t - t0)) if t > t0 else 0.0   # noqa: E731
+
+        def f(t: float) -> float:
+            return 0.2 * math.sin(math.pi * (t - t0)) if t > t0 else 0.0
+
         count = [0]
 
         def sp(t: float) -> Setpoints:
