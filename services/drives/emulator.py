@@ -4,8 +4,9 @@
 CST 10 on the wheel; any other mode is refused) + the drive's control cascade + sensors + fault monitoring,
 driving the plant models of :mod:`plant` (which hold the current loop, eq. (1)–(22)).
 
-Cascade (CSP), run ``control_substeps`` times per SYNC period (a drive's position/velocity loops run faster than
-the bus cycle and interpolate the cyclic targets linearly, CiA 402-2 §12.1)::
+Cascade (CSP), run at ``control_hz`` (2 kHz) whatever the SYNC period — ``n = dt·control_hz`` times per SYNC
+(a drive's position/velocity loops run faster than the bus cycle and interpolate the cyclic targets linearly,
+CiA 402-2 §12.1)::
 
     x_ref   = x_t[k−1] + (j/n)(x_t[k] − x_t[k−1])          linear interpolation of the targets
     v_ref   = (x_t[k] − x_t[k−1])/T  +  K_p (x_ref − x_enc)   velocity feed-forward from target differences + P
@@ -56,7 +57,7 @@ from services.platform.plant import PlantParams, PlantState, WheelParams
 class EmulatorParams:
     """Control and sensor parameters of one emulated drive (not in the OD)."""
 
-    control_substeps: int = 2           # [-] position/velocity loop updates per SYNC (2 kHz at 1 ms)
+    control_hz: float = 2000.0          # [Hz] position/velocity loop rate, whatever the SYNC period (ω_v·h = 0.25)
     plant_substeps: int = 5             # [-] plant (current-loop) substeps per control step (10 kHz)
     position_gain: float = 120.0        # [1/s] K_p of the position loop
     velocity_bandwidth: float = 500.0   # [rad/s] ω_v of the PI velocity loop
@@ -69,8 +70,8 @@ class EmulatorParams:
     end_stop_fault: bool = True         # a hard end stop is a fault (rail, seat)
 
     def __post_init__(self) -> None:
-        if self.control_substeps < 1 or self.plant_substeps < 1:
-            raise ValueError("control_substeps and plant_substeps must be >= 1")
+        if not self.control_hz > 0 or self.plant_substeps < 1:
+            raise ValueError("control_hz must be > 0 and plant_substeps >= 1")
         for name in ("position_gain", "velocity_bandwidth", "velocity_integral"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
@@ -163,7 +164,7 @@ class DriveAxis:
         self._update_derived()
         self._measure()
         # compute the plant's discretisation now (scipy's expm; cached), not in the first SYNC
-        plant.step(self.state, 0.0, self.dt / self.ep.control_substeps, self.p, 0.0, self.ep.plant_substeps)
+        plant.step(self.state, 0.0, self.dt / self.control_steps, self.p, 0.0, self.ep.plant_substeps)
 
     # --- configuration -------------------------------------------------------------------------------
 
@@ -198,6 +199,8 @@ class DriveAxis:
         self.q = self.scale.per_increment
         period_us = g((ob.COMM_CYCLE_PERIOD, 0), 1000) or 1000
         self.dt = period_us * 1e-6
+        self.control_steps = max(1, round(self.dt * self.ep.control_hz))
+        """Position/velocity loop updates per SYNC (2 at 1 ms, 8 at 4 ms)."""
         self.inertia = 1.0 / plant.torque_to_accel(self.p)
         self.max_torque = g((ob.MAX_TORQUE, 0), 1000) / 1000.0 * self.scale.rated_torque
         self.qs_decel = max(g((ob.QUICK_STOP_DECELERATION, 0), 0), 1) * self.q
@@ -373,7 +376,7 @@ class DriveAxis:
         self.syncs += 1
         s = self.machine.state
         ep = self.ep
-        n = ep.control_substeps
+        n = self.control_steps
         h = self.dt / n
         braked = not isinstance(self.p, WheelParams)
         st = self.state

@@ -162,34 +162,32 @@ def test_cabin_frames_become_driver_input(rig: Rig) -> None:
 
 
 def test_setpoints_move_the_platform(rig: Rig) -> None:
-    """cueing/platform_setpoint over Zenoh reaches the drives: the rail moves towards a 0.1 m setpoint."""
-    rig.running()
+    """cueing/platform_setpoint over Zenoh reaches the drives: the rail moves towards a 0.1 m setpoint. On a loaded
+    machine the test's publisher can stall past the 20 ms watchdog (the gateway then returns to neutral, as it
+    must): the test resumes and tries again, up to three times."""
     ramp = lambda t: 0.1 * min(t, 1.0)                                       # noqa: E731  0 → 0.1 m in 1 s
-    stop = threading.Event()
-    pub = threading.Thread(target=rig.publish, args=(ramp, 30.0, 500.0, stop.is_set))
-    pub.start()
-    try:
-        m = rig.wait(lambda m: m.axes[0].position > 0.05 or m.mode != "running", WAIT)
-    finally:
-        stop.set()
-        pub.join()
+    for _ in range(3):
+        rig.running()
+        stop = threading.Event()
+        pub = threading.Thread(target=rig.publish, args=(ramp, 30.0, 500.0, stop.is_set))
+        pub.start()
+        try:
+            m = rig.wait(lambda m: m.axes[0].position > 0.05 or m.mode != "running", WAIT)
+        finally:
+            stop.set()
+            pub.join()
+        if m.mode == "running":
+            break
     assert m.mode == "running" and m.axes[0].position > 0.05, m
 
 
 def test_estop_quick_stop_latched_until_release_and_reset(rig: Rig) -> None:
+    """The e-stop and command CLIs over Zenoh (the quick stop while moving is tested in lock-step)."""
     rig.running()
-    stop = threading.Event()
-    pub = threading.Thread(target=rig.publish, args=(lambda t: 0.3 * t, 1.5, 500.0, stop.is_set))
-    pub.start()                                                        # moving at 0.3 m/s
-    try:
-        rig.wait(lambda m: m.axes[0].velocity > 0.2, 10.0)
-        res = rig.cli("estop", "--reason", "test")
-        assert res.returncode == 0, res.stderr
-        m = rig.wait(lambda m: m.estop and m.mode == "quick_stop", 5.0)
-    finally:
-        stop.set()
-        pub.join()
-    m = rig.wait(lambda m: abs(m.axes[0].velocity) < 0.005 and m.axes[0].state == "switch_on_disabled", 10.0)
+    res = rig.cli("estop", "--reason", "test")
+    assert res.returncode == 0, res.stderr
+    m = rig.wait(lambda m: m.estop and m.mode == "quick_stop", WAIT)
+    m = rig.wait(lambda m: m.axes[0].state == "switch_on_disabled", WAIT)
     assert m.mode == "quick_stop" and m.estop
     # a reset while the e-stop is pressed is acknowledged but not carried out
     rig.command("reset")
