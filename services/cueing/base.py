@@ -29,7 +29,7 @@ from services.common.params import CONFIG_DIR, ConfigError, load_toml
 from services.common.physics import G  # [m/s²] standard gravity
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
-from services.platform.limits import RAIL_LIMITS, AxisLimits, load_limits
+from services.platform.limits import RAIL_LIMITS, SEAT_LIMITS, AxisLimits, load_limits
 
 CUE_COLUMNS = ("x", "v", "a", "tilt", "tilt_rate")
 """Columns of a cue array: position [m], velocity [m/s], acceleration [m/s²], tilt [rad], tilt rate [rad/s]."""
@@ -58,7 +58,7 @@ class MotionLimits:
     position_m: float = min(RAIL_LIMITS.soft_max - RAIL_LIMITS.neutral, RAIL_LIMITS.neutral - RAIL_LIMITS.soft_min)
     velocity_mps: float = RAIL_LIMITS.velocity
     acceleration_mps2: float = RAIL_LIMITS.acceleration
-    tilt_rad: float = math.radians(10.0)
+    tilt_rad: float = SEAT_LIMITS.soft_max
     tilt_rate_radps: float = TILT_RATE_THRESHOLD
 
     def __post_init__(self) -> None:
@@ -81,16 +81,19 @@ class MotionLimits:
 RAIL_OFF = MotionLimits(0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-def motion_limits(rail: AxisLimits) -> MotionLimits:
-    """The travel (symmetric about neutral), speed and acceleration a rail's safety limits allow the cueing."""
+def motion_limits(rail: AxisLimits, seat: AxisLimits = SEAT_LIMITS) -> MotionLimits:
+    """The travel (symmetric about neutral), speed and acceleration a rail's safety limits allow the cueing, and
+    the tilt the seat's allow (at the rotation threshold's rate, a perception choice, not a limit of the cabin)."""
     return MotionLimits(position_m=min(rail.soft_max - rail.neutral, rail.neutral - rail.soft_min),
-                        velocity_mps=rail.velocity, acceleration_mps2=rail.acceleration)
+                        velocity_mps=rail.velocity, acceleration_mps2=rail.acceleration,
+                        tilt_rad=min(seat.soft_max - seat.neutral, seat.neutral - seat.soft_min))
 
 
 def cabin_limits(path: str | Path | None = None) -> MotionLimits:
-    """:func:`motion_limits` of the cabin's rail in ``config/gateway.toml`` (or ``path``): the one source of the
-    rail's limits for the gateway and the cueing."""
-    return motion_limits(load_limits(path)[0])
+    """:func:`motion_limits` of the cabin in ``config/gateway.toml`` (or ``path``): the one source of the rail's
+    and the seat's limits for the gateway, the cueing and the seat."""
+    rail, seat, _ = load_limits(path)
+    return motion_limits(rail, seat)
 
 
 @dataclass(frozen=True, slots=True)

@@ -58,6 +58,7 @@ from services.cueing import classical
 from services.cueing.base import EnvelopeParams, MotionLimits, guard_array
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
+from services.platform.limits import SEAT_LIMITS, load_limits
 from services.seat import bust
 from services.seat.bust import BustParams
 
@@ -105,9 +106,9 @@ class SeatCueingParams:
     bust: BustParams = field(default_factory=BustParams)  # the hinged body of eq. (38) for this part
     seat_on: bool = True  # the condition's seat flag (config/conditions.toml); False → still
     rail_on: bool = True  # the condition's rail flag: the platform's acceleration enters the combined cue
-    angle_max: float = math.radians(10.0)  # [rad] §II.B.2
-    rate_max: float = math.radians(20.0)  # [rad/s] the gateway's seat velocity limit
-    accel_max: float = math.radians(75.0)  # [rad/s²] 0.127 g / 0.95 m = 1.311 rad/s² (§II.B.2, RX320 continuous)
+    angle_max: float = SEAT_LIMITS.soft_max  # [rad] ±10°, §II.B.2: the cabin's seat soft limit
+    rate_max: float = SEAT_LIMITS.velocity  # [rad/s] the cabin's seat velocity limit (20 °/s)
+    accel_max: float = SEAT_LIMITS.acceleration  # [rad/s²] 0.127 g / 0.95 m = 1.311 rad/s² (§II.B.2, RX320)
     return_rate: float = 0.9 * TILT_RATE_THRESHOLD  # [rad/s] bound of the washout's return (2.7 °/s)
     omega_n: float = 2.5  # [rad/s] eq. (23)
     zeta: float = 1.1  # [-] eq. (23), over-damped
@@ -306,7 +307,11 @@ def params_for(part: str = "seat", condition: str | None = None, dt: float = 0.0
         cond = find_condition(condition, conditions)
         seat_on, rail_on = cond.seat, cond.rail
     b = bust.bust_for(part, seat_config=seat_config, platform=platform)
+    cabin = load_limits()[1]            # the cabin's seat limits (config/gateway.toml), unless seat.toml narrows them
+    limits = {"angle_max": min(cabin.soft_max - cabin.neutral, cabin.neutral - cabin.soft_min),
+              "rate_max": cabin.velocity, "accel_max": cabin.acceleration}
     try:
-        return SeatCueingParams(dt=dt, part=part, bust=b, seat_on=seat_on, rail_on=rail_on, **load_cueing(seat_config))
+        return SeatCueingParams(dt=dt, part=part, bust=b, seat_on=seat_on, rail_on=rail_on,
+                                **(limits | load_cueing(seat_config)))
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
