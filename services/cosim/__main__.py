@@ -52,10 +52,10 @@ def parser(prog: str = "minisim cosim") -> Parser:
 
 def main(argv: Sequence[str] | None = None, prog: str = "minisim cosim") -> int:
     args = parse(parser(prog), argv)
-    return run_cli(prog, lambda: _run(args))
+    return run_cli(prog, lambda: _run(args, prog))
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, prog: str) -> int:
     from services.cosim.cabin import Cabin, CosimOptions, write_summary
     from services.cueing.base import load_conditions
 
@@ -107,14 +107,10 @@ def _run(args: argparse.Namespace) -> int:
         sys.stdout.write(msgspec.json.format(msgspec.json.encode(summary), indent=2).decode() + "\n")
     if not args.quiet:
         verdict = "ok" if summary["ok"] else "NOT ok"
-        print(f"{prog_name()}: {summary['simulated_s']:g} s simulated in {wall:.1f} s "
+        print(f"{prog}: {summary['simulated_s']:g} s simulated in {wall:.1f} s "
               f"({summary['simulated_s'] / wall:.1f}× real time), {sink.total} messages → {out}; {verdict}",
               file=sys.stderr)
     return 0 if summary["ok"] else 1
-
-
-def prog_name() -> str:
-    return "minisim cosim"
 
 
 if __name__ == "__main__":
