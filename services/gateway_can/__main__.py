@@ -14,7 +14,8 @@ from services.common import canbus
 from services.common.bus import Node
 from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, run_service
 from services.drives import objects as ob
-from services.drives.axes import parse_axes
+from services.drives.axes import make_axes, parse_axes
+from services.drives.bus import DriveBus
 from services.gateway_can import safety
 from services.gateway_can.cabin import CabinDecoder, load_dbc
 from services.gateway_can.gateway import Gateway, GatewayOptions
@@ -54,6 +55,10 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
                         "(default: 50 on the emulated buses, whose drives advance one period per SYNC; 0 on "
                         "socketcan: a real drive would run the burst's targets at burst speed)")
     p.add_argument("--axes", default="rail,seat,wheel", metavar="A,B", help="axes to drive (rail,seat,wheel)")
+    p.add_argument("--emulate-drives", action="store_true",
+                   help="run the emulated drives in this process, on an in-process bus (one machine without "
+                        "drives: no minisim-drives, no udp_multicast; the --can-* options are not used)")
+    p.add_argument("--seed", type=int, default=0, help="with --emulate-drives: seed of the sensor noise (0)")
     p.add_argument("--verbose", "-v", action="store_true")
     add_bus_arguments(p)
     return p
@@ -81,6 +86,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise UsageError(f"EDS file not found: {ob.eds_path(a, args.eds_dir)}")
         limits = safety.load_limits(args.limits)
         platform = plant.load_platform(args.platform)
+        if args.seed < 0:
+            raise UsageError(f"--seed must be >= 0, got {args.seed}")
         catch_up = args.sync_catch_up
         if catch_up is None:
             catch_up = 0 if args.can_interface == "socketcan" else 50
@@ -93,10 +100,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         gopts = GatewayOptions(sync_hz=args.sync_hz, state_every=round(every), boot_timeout=args.boot_timeout,
                                cabin_every=max(1, round(args.sync_hz / 100.0)), catch_up=catch_up)
         decoder = CabinDecoder(load_dbc()) if args.cabin_input else None
-        try:
-            bus = canbus.open_bus(opts)
-        except (can.CanError, OSError, ValueError) as exc:
-            raise UsageError(f"cannot open CAN bus {opts.interface} {opts.channel}: {exc}") from None
+        drives: DriveBus | None = None
+        bus: can.BusABC
+        if args.emulate_drives:
+            if args.cabin_input:
+                raise UsageError("--cabin-input needs the cabin board's frames: run minisim-drives --cabin-trace")
+            try:
+                axes = make_axes(names, args.platform, args.eds_dir, args.seed)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+            bus, drives_bus = canbus.LockstepBus.pair("gateway")
+            drives = DriveBus(drives_bus, axes)
+            drives.boot()
+            where = "emulated drives in this process"
+        else:
+            try:
+                bus = canbus.open_bus(opts)
+            except (can.CanError, OSError, ValueError) as exc:
+                raise UsageError(f"cannot open CAN bus {opts.interface} {opts.channel}: {exc}") from None
+            where = f"{opts.interface} {opts.channel} port {opts.port}"
         try:
             listeners = [_CabinListener(decoder)] if decoder is not None else []
             master = Master(bus, MasterConfig(axes=tuple(names), eds_dir=args.eds_dir,
@@ -104,14 +126,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                                               heartbeat_ms=args.heartbeat_ms), listeners=listeners)
             try:
                 gw = Gateway(master, limits, gopts, platform)
-                node.log.info("gateway on %s %s port %d: SYNC %g Hz, drives/state %g Hz, axes %s",
-                              opts.interface, opts.channel, opts.port, args.sync_hz, args.state_rate,
-                              ",".join(names))
-                return run_node(node, gw, bitrate=opts.bitrate, cabin_decoder=decoder, realtime=args.realtime)
+                node.log.info("gateway on %s: SYNC %g Hz, drives/state %g Hz, axes %s", where, args.sync_hz,
+                              args.state_rate, ",".join(names))
+                return run_node(node, gw, bitrate=opts.bitrate, cabin_decoder=decoder, realtime=args.realtime,
+                                drives=drives)
             finally:
                 master.close()
         finally:
             bus.shutdown()
+            if drives is not None:
+                drives.bus.shutdown()
 
     return run_service("minisim-gateway-can", "gateway_can", parser(), argv, body)
 

@@ -42,6 +42,7 @@ from services.common.messages import (
     PlatformSetpoint,
     SeatSetpoint,
 )
+from services.drives.bus import DriveBus
 from services.gateway_can.gateway import Gateway
 
 
@@ -69,10 +70,12 @@ def set_realtime(priority: int) -> str:
 
 
 def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder: Any = None,
-             stop: threading.Event | None = None, realtime: int = 0) -> int:
+             stop: threading.Event | None = None, realtime: int = 0, drives: DriveBus | None = None) -> int:
     """Loop at the SYNC rate until ``node.stop_event`` (or ``stop``); ``bitrate`` for the bus-load figure;
     ``realtime`` > 0: the loop thread at that SCHED_FIFO priority (after the other threads have started, so
-    they keep the normal policy)."""
+    they keep the normal policy). ``drives``: emulated drives in this process, on the other end of the master's
+    bus (a :class:`~services.common.canbus.LockstepBus` pair): they handle each cycle's frames right after they
+    are sent, and answer before the next cycle, as on a real bus."""
     o = gw.opts
     stop_ev = stop or node.stop_event
     keys = node.keys
@@ -114,6 +117,8 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             bus_mark[:] = [now, frames, bits]
         out["frames_per_s"] = round(rates["frames_per_s"], 1)
         out["bus_load"] = round(rates["bus_load"], 4)
+        if drives is not None:
+            out.update({f"drives_{k}": v for k, v in drives.status().items()})
         if cabin_decoder is not None:
             out["cabin_frames"] = cabin_decoder.frames
             out["cabin_malformed"] = cabin_decoder.malformed
@@ -151,6 +156,9 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
                 bus.send(f)
             except (can.CanError, OSError):
                 send_errors[0] += 1     # counted (status: send_errors); the drives' heartbeat consumer notices
+        if drives is not None:
+            drives.tick(now)
+            drives.pump()
         sync = m.sync_count
         wall[sync & 255] = time.time_ns()
         if k % o.state_every == 0:

@@ -85,6 +85,9 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--service", action="append", default=[], metavar="NAME=COMMAND",
                    help="also supervise an external process; it gets the bus options appended and must "
                    "declare the liveliness token minisim/<cabin>/alive/NAME (repeatable)")
+    p.add_argument("--drives", choices=("in-gateway", "process"), default="in-gateway",
+                   help="where the emulated drives run: in the gateway's process on an in-process bus (in-gateway, "
+                        "default: one machine without drives), or as minisim-drives over udp_multicast (process)")
     p.add_argument("--alive-timeout", type=float, default=20.0, metavar="S",
                    help="each service must be alive within S seconds of its start (20)")
     p.add_argument("--stop-timeout", type=float, default=10.0, metavar="S",
@@ -160,7 +163,13 @@ class Supervisor:
             if not spec.exists():
                 self.missing.append(spec)
                 continue
-            argv = [sys.executable, "-m", spec.module, *bus]
+            extra: list[str] = []
+            if self.args.drives == "in-gateway":
+                if spec.name == "drives":
+                    continue            # emulated inside the gateway's process (--emulate-drives)
+                if spec.name == "gateway_can":
+                    extra = ["--emulate-drives"]
+            argv = [sys.executable, "-m", spec.module, *extra, *bus]
             self.children.append(Child(spec.name, argv, logs / f"{spec.name}.log"))
         if not self.args.no_record and (only is None or RECORDER.name in only) and RECORDER.name not in skip:
             self.recording = Path(self.args.record) if self.args.record else self.out / "recording.mcap"

@@ -35,7 +35,9 @@ def test_up_starts_the_services_sees_them_alive_and_stops_them_cleanly(tmp_path:
     assert report["ok"] is True and report["failures"] == []
     by_name = {s["name"]: s for s in report["services"]}
     existing = {spec.name for spec in SERVICES if spec.exists()}
-    assert set(by_name) == {"recorder", "probe"} | existing
+    # one machine: the emulated drives run inside the gateway's process (--drives in-gateway, the default)
+    assert set(by_name) == {"recorder", "probe"} | existing - {"drives"}
+    assert "--emulate-drives" in by_name["gateway_can"]["argv"]
     assert set(report["missing"]) == {spec.name for spec in SERVICES} - existing
     assert all(s["exit_code"] == 0 and s["alive_after_s"] is not None for s in by_name.values())
     assert 5.0 <= report["duration_s"] < 60
