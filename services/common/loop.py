@@ -45,10 +45,30 @@ class Clock(Protocol):
     def sleep_until_ns(self, deadline_ns: int) -> None: ...
 
 
-class SystemClock:
-    """``time.monotonic_ns`` with hybrid sleep: ``time.sleep`` then a busy wait for the last ``spin_us``."""
+TIMER_SLACK_NS = 1000
+"""Timer slack of a thread that runs a RateLoop [ns]. Linux's default 50 µs makes every sleep wake that much later;
+at 1 µs the wake-up lateness under load was p50 45 µs instead of 94 µs (DESIGN.md), without spinning."""
 
-    def __init__(self, spin_us: float = 100.0) -> None:
+PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
+    """Set the calling thread's timer slack (Linux ``prctl``); False where it is not available."""
+    try:
+        import ctypes
+
+        return int(ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, ns, 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+class SystemClock:
+    """``time.monotonic_ns`` with hybrid sleep: ``time.sleep`` then a busy wait for the last ``spin_us``.
+
+    No busy wait by default: measured here at 1 kHz, a 100 µs spin cost 5.1 % of a core against 2.6 % without it
+    (a bare sleep loop 1.8 %); with the 1 µs timer slack that :meth:`RateLoop.start` sets, 1.5 %."""
+
+    def __init__(self, spin_us: float = 0.0) -> None:
         self.spin_ns = int(spin_us * 1000)
 
     def now_ns(self) -> int:
@@ -103,7 +123,7 @@ class RateLoop:
     """
 
     def __init__(self, rate_hz: float, clock: Clock | None = None, *, window: int = 10_000,
-                 spin_us: float = 100.0, catch_up: int = 0) -> None:
+                 spin_us: float = 0.0, catch_up: int = 0) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate must be positive, got {rate_hz!r}")
         if catch_up < 0:
@@ -126,6 +146,8 @@ class RateLoop:
         self._last_wake: int | None = None
         self._max_jitter_ns = 0
         self._lock = threading.Lock()
+        self.timer_slack = False
+        """The loop thread's timer slack was set (:data:`TIMER_SLACK_NS`)."""
 
     def deadline_ns(self, k: int) -> int:
         """Absolute deadline of tick ``k``."""
@@ -133,7 +155,10 @@ class RateLoop:
         return self.t0_ns + k * self.period_ns
 
     def start(self) -> None:
-        """Fix ``t0`` now (tick 0's deadline). Called by the first :meth:`wait` if not before."""
+        """Fix ``t0`` now (tick 0's deadline); on the system clock, the calling thread's timer slack to 1 µs.
+        Called by the first :meth:`wait` if not before (so by the loop's own thread)."""
+        if isinstance(self.clock, SystemClock):
+            self.timer_slack = set_timer_slack()
         self.t0_ns = self.clock.now_ns()
         self.tick = -1
 

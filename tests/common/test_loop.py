@@ -146,3 +146,29 @@ def test_sample_clock_steps_whole_periods_catches_up_and_skips_beyond_the_bound(
     assert c.due(1.15) == (1, 1.15)                # and it is on the sample's clock again
     n, t = c.due(float("nan"))                     # a non-finite stamp: one period on the clock's own time
     assert n == 1 and t == pytest.approx(1.16)
+
+
+def test_a_loop_on_the_system_clock_sleeps_with_1_us_timer_slack_in_its_own_thread() -> None:
+    import ctypes
+    import sys
+    import threading
+
+    from services.common.loop import TIMER_SLACK_NS, RateLoop
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("prctl(PR_SET_TIMERSLACK) is Linux's")
+    libc = ctypes.CDLL(None)
+    seen: list[int] = []
+
+    def body() -> None:
+        loop = RateLoop(1000.0)
+        loop.wait()
+        seen.append(int(libc.prctl(30, 0, 0, 0, 0)))        # PR_GET_TIMERSLACK of this thread
+        seen.append(int(loop.timer_slack))
+
+    before = int(libc.prctl(30, 0, 0, 0, 0))
+    t = threading.Thread(target=body)
+    t.start()
+    t.join(10)
+    assert seen == [TIMER_SLACK_NS, 1]
+    assert int(libc.prctl(30, 0, 0, 0, 0)) == before       # per thread: the caller's is untouched
