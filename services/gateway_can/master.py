@@ -36,7 +36,7 @@ sent after it, with no lock between the two threads. SDO transfers (boot-up, in 
 canopen's network directly and get their responses from the next :meth:`feed`, within one cycle. No
 ``can.Notifier``: measured with canopen's Notifier thread on udp_multicast, every frame we sent came back to our
 own socket and woke the receive thread, which took the GIL from the cyclic thread (cycle bodies of 450–950 µs at
-1 kHz on 2 CPUs). :meth:`poll` drains the bus through python-can's public ``recv``. Heartbeats are time-stamped
+1 kHz on 2 CPUs); the node drains the bus through python-can's public ``recv``. Heartbeats are time-stamped
 with the master's clock when fed, i.e. after any stall of the gateway itself, so its own stalls are never
 mistaken for a silent node.
 
@@ -67,7 +67,7 @@ import can
 import canopen
 from canopen.emcy import EmcyError
 
-from services.common.canbus import drain, frame_bits
+from services.common.canbus import frame_bits
 from services.drives import objects as ob
 from services.drives.cia402 import State, state_of_statusword
 
@@ -266,7 +266,7 @@ class AxisLink:
                  sc.torque_from_permille(p[2])) for p in pend]
 
     def feedback(self) -> Feedback | None:
-        tp1, tp2 = self._tp1, self._tp2   # one read each: the poll replaces the tuples whole
+        tp1, tp2 = self._tp1, self._tp2   # one read each: feed replaces the tuples whole
         if tp1 is None:
             return None
         cycle, sw, pos, torque = tp1
@@ -341,10 +341,8 @@ class Master:
         # no can.Notifier: the cyclic thread feeds the frames itself (feed), see the module docstring
         self.listeners: list[Any] = [*self.network.listeners, _Counter(self), *listeners]
         self.malformed_rx = 0
-        self._poller: threading.Thread | None = None
-        self._poller_stop = threading.Event()
 
-    # --- callbacks (from poll: short, never raise) ---
+    # --- callbacks (from feed: short, never raise) ---
 
     def _heartbeat_cb(self, link: AxisLink) -> Callable[[int], None]:
         def cb(state: int) -> None:
@@ -498,31 +496,6 @@ class Master:
                     self.malformed_rx += 1
         return n
 
-    def poll(self, max_frames: int = 10_000) -> int:
-        """Drain the bus (``bus.recv``, without blocking) into :meth:`feed`; returns how many frames."""
-        frames, errors = drain(self.bus, max_frames)
-        self.malformed_rx += errors          # an undecodable datagram: counted, never stops the gateway
-        return self.feed(frames)
-
-    def start_poller(self, period: float = 0.0005) -> None:
-        """Poll from a thread of its own (for use without a cyclic loop: boot-up before it, tests)."""
-        if self._poller is not None:
-            return
-        self._poller_stop.clear()
-
-        def run() -> None:
-            while not self._poller_stop.wait(period):
-                self.poll()
-
-        self._poller = threading.Thread(target=run, name="canopen-poll", daemon=True)
-        self._poller.start()
-
-    def stop_poller(self) -> None:
-        if self._poller is not None:
-            self._poller_stop.set()
-            self._poller.join(2.0)
-            self._poller = None
-
     # --- cyclic path ---
 
     def cycle(self, commands: Mapping[str, tuple[int, float]]) -> list[can.Message]:
@@ -571,8 +544,7 @@ class Master:
                                   f"(> {limit * 1e3:.0f} ms)")
 
     def close(self) -> None:
-        """Stop the poller, if any (the bus stays open: its owner shuts it down)."""
-        self.stop_poller()
+        """Mark every axis unconfigured (the bus stays open: its owner shuts it down)."""
         for link in self.links.values():
             link.configured = False
 
