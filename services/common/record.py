@@ -12,14 +12,13 @@ Recording layout (readable by Foxglove / Lichtblick and by ``mcap``'s readers):
   without warning (SIGKILL, power loss of the process) loses at most that much: :func:`recover` rewrites
   every complete chunk of such a file into a valid one.
 
-The Zenoh callback only puts ``(key, payload, encoding, receive time)`` on a queue; a writer thread does
-the file work, so a slow disk never blocks Zenoh's threads.
+Samples wait in a Zenoh ring channel that a writer thread drains every 10 ms (:class:`Recorder`): no Python
+code runs on Zenoh's threads, and a slow disk never blocks them (a full ring drops its oldest samples).
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -154,68 +153,74 @@ class McapSink:
 
 
 class Recorder:
-    """Subscribe to ``key_expr`` on ``session`` and write everything into an :class:`McapSink`."""
+    """Subscribe to ``key_expr`` on ``session`` and write everything into an :class:`McapSink`.
 
-    def __init__(self, session: Any, key_expr: str, sink: McapSink, max_backlog: int = 1_000_000) -> None:
+    The samples wait in a Zenoh channel (in Zenoh, not a Python callback on Zenoh's threads) and a writer thread
+    drains it every ``drain_s``: a hundred wake-ups per second instead of one thread switch per sample, and no
+    Python code on Zenoh's threads. The channel is a ring of ``max_backlog`` samples: a writer that falls that far
+    behind (a stalled disk) loses the oldest ones, and never blocks Zenoh (a FIFO channel would). Measured in
+    ``make run`` (seven streams, ~4,500 samples/s): 40 % of a core with a callback and a queue, 26 % this way.
+    The payloads are written as they are; a malformed one is counted by the sink and dropped.
+    """
+
+    def __init__(self, session: Any, key_expr: str, sink: McapSink, max_backlog: int = 1_000_000,
+                 drain_s: float = 0.01) -> None:
+        import zenoh
+
         self._session = session
         self._sink = sink
-        self._q: queue.SimpleQueue[tuple[str, bytes, str, int] | None] = queue.SimpleQueue()
-        self._lock = threading.Lock()
         self.max_backlog = max_backlog
+        self.drain_s = drain_s
         self.overflow = 0
-        """Samples dropped because the writer fell more than ``max_backlog`` samples behind (slow disk)."""
+        """Kept for the status: a ring channel drops silently, so this stays 0 (``received`` < what was sent
+        shows a loss)."""
         self.received = 0
         self.written = 0
         self.errors = 0
         self.last_error = ""
+        self._stop = threading.Event()
+        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(max_backlog))
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
-        self._sub = session.declare_subscriber(key_expr, self._on_sample)
 
-    def _on_sample(self, sample: Any) -> None:
-        try:
-            item = (str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.time_ns())
-            with self._lock:
-                self.received += 1
-                if self._q.qsize() >= self.max_backlog:
-                    self.overflow += 1
-                    return
-            self._q.put(item)
-        except Exception as exc:  # never raise into Zenoh's thread
-            with self._lock:
-                self.errors += 1
-                self.last_error = str(exc)
-
-    def _run(self) -> None:
+    def _drain(self) -> None:
         sink = self._sink
+        recv = self._sub.try_recv
         while True:
             try:
-                item = self._q.get(timeout=sink.flush_s / 2)
-            except queue.Empty:
-                sink.maybe_flush()
-                continue
-            if item is None:
+                sample = recv()
+            except Exception as exc:  # a closed channel: nothing more to take
+                self.last_error = f"receive failed: {exc}"
                 return
+            if sample is None:
+                return
+            self.received += 1
             try:
-                if sink.write(*item):
+                if sink.write(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding),
+                              time.time_ns()):
                     self.written += 1
             except Exception as exc:
                 self.errors += 1
                 self.last_error = f"write failed: {exc}"
-            sink.maybe_flush()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.drain_s):
+            self._drain()
+            self._sink.maybe_flush()
+        self._drain()
 
     @property
     def backlog(self) -> int:
-        return self._q.qsize()
+        return 0
 
     def close(self) -> McapSink:
         """Stop receiving, write what is queued, finish the file."""
+        self._stop.set()
+        self._thread.join()
         try:
             self._sub.undeclare()
         except Exception:
             pass
-        self._q.put(None)
-        self._thread.join()
         self._sink.finish()
         return self._sink
 
