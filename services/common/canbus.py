@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -121,13 +122,14 @@ def open_bus(opts: CanOptions) -> can.BusABC:
 class LockstepBus(can.BusABC):
     """One end of an in-process pair of CAN buses for lock-step stepping (a python-can backend: ``BusABC`` with
     ``send`` and ``_recv_internal``): a frame sent on one end is received on the other, in order, with no thread
-    and no copy. python-can's ``virtual`` bus deep-copies every frame into a queue (37 µs per frame here against
-    1.4 µs); minisim's senders never modify a frame after sending it, so none needs copying.
-    :meth:`pair` makes the two ends."""
+    and no copy; a receive with a timeout waits for the next frame. python-can's ``virtual`` bus deep-copies every
+    frame into a queue (37 µs per frame here against 1.7 µs); minisim's senders never modify a frame after sending
+    it, so none needs copying. :meth:`pair` makes the two ends."""
 
     def __init__(self, channel: Any = "lockstep", **kwargs: Any) -> None:
         self.peer: LockstepBus | None = None
         self.queue: collections.deque[can.Message] = collections.deque()
+        self._arrived = threading.Event()
         self.channel_info = f"lockstep {channel}"
         super().__init__(channel=channel, **kwargs)
 
@@ -140,10 +142,21 @@ class LockstepBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.peer is None:
             raise can.CanOperationError("lockstep bus without a peer")
-        self.peer.queue.append(msg)
+        peer = self.peer
+        peer.queue.append(msg)
+        peer._arrived.set()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         q = self.queue
+        if q:
+            return q.popleft(), False
+        if timeout is not None and timeout <= 0:
+            return None, False
+        # wait for a frame (a receive with a timeout must not spin): clear, look again, then wait, so a frame sent
+        # in between is never missed
+        self._arrived.clear()
+        if not q:
+            self._arrived.wait(timeout)
         return (q.popleft(), False) if q else (None, False)
 
 

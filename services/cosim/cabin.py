@@ -124,7 +124,6 @@ class Figures:
     track_sq: float = 0.0
     track_n: int = 0
     first_running: float | None = None
-    left_running: int = 0
 
 
 class Cabin:

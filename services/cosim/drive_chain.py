@@ -50,7 +50,7 @@ T = TypeVar("T")
 
 
 class DriveChain:
-    """The gateway core + the drive emulator over one virtual bus, in lock-step (see the module docstring)."""
+    """The gateway core + the drive emulator over one in-process bus, in lock-step (see the module docstring)."""
 
     def __init__(self, opts: GatewayOptions | None = None, *, axes: Sequence[str] = ob.AXES,
                  limits: tuple[safety.AxisLimits, safety.AxisLimits, safety.TorqueLimits] | None = None,
@@ -95,9 +95,10 @@ class DriveChain:
 
     @property
     def t(self) -> float:
-        return self.k * self.dt
+        return self.clock()
 
-    def _from_drives(self) -> list[can.Message]:
+    def take_frames(self) -> list[can.Message]:
+        """Every frame the drives sent that the gateway has not taken yet (through :attr:`to_gateway`)."""
         frames, errors = drain(self.gw_bus)
         self.master.malformed_rx += errors
         f = self.to_gateway
@@ -109,7 +110,7 @@ class DriveChain:
 
     def boot(self, names: list[str] | None = None) -> None:
         """Boot the drives (SDO configuration), the clock stopped; returns when the gateway's worker is done."""
-        self.master.feed(self._from_drives())       # the boot-up messages sent so far
+        self.master.feed(self.take_frames())       # the boot-up messages sent so far
         self.gateway.boot(names)
         self._serve_boot()
 
@@ -119,7 +120,7 @@ class DriveChain:
         while busy():
             drives.tick(self.t)                      # a node silent before may answer now
             drives.pump(0.005)                       # wake on the client's next SDO request
-            self.master.feed(self._from_drives())
+            self.master.feed(self.take_frames())
 
     def _serve_boot(self) -> None:
         self._serve(lambda: self.gateway.booting)
@@ -151,7 +152,7 @@ class DriveChain:
         self.k += 1
         now = self.t
         self.drives.tick(now)
-        self.received = self._from_drives()
+        self.received = self.take_frames()
         out = self.gateway.step(now, setpoints or {}, self.received)
         for f in out:
             self.gw_bus.send(f)

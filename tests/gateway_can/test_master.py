@@ -43,7 +43,7 @@ class Rig:
         c = self.c
         c.k += 1
         c.drives.tick(c.t)
-        self.m.feed(c._from_drives())
+        self.m.feed(c.take_frames())
         cmds = {}
         for name, link in self.m.links.items():
             fb = link.feedback()
@@ -53,14 +53,14 @@ class Rig:
         for f in self.m.cycle(cmds):
             c.gw_bus.send(f)
         c.drives.pump()
-        self.m.feed(c._from_drives())
+        self.m.feed(c.take_frames())
         return self.m.sync_count
 
 
 @pytest.fixture
 def rig() -> Iterator[Rig]:
     with DriveChain() as c:
-        c.master.feed(c._from_drives())       # the boot-up messages
+        c.master.feed(c.take_frames())       # the boot-up messages
         yield Rig(c)
 
 
@@ -113,7 +113,7 @@ def test_boot_maps_pdos_starts_the_node_with_the_next_sync_and_enables(rig: Rig)
 
 def test_a_node_that_does_not_exist_is_refused() -> None:
     with DriveChain(drive_names=("rail", "seat")) as c:           # no wheel on the bus
-        c.master.feed(c._from_drives())
+        c.master.feed(c.take_frames())
         r = Rig(c)
         r.configure("rail")
         with pytest.raises(MasterError, match=r"wheel.*no boot-up or heartbeat"):
