@@ -12,8 +12,9 @@ Recording layout (readable by Foxglove / Lichtblick and by ``mcap``'s readers):
   without warning (SIGKILL, power loss of the process) loses at most that much: :func:`recover` rewrites
   every complete chunk of such a file into a valid one.
 
-Samples wait in a Zenoh ring channel that a writer thread drains every 10 ms (:class:`Recorder`): no Python
-code runs on Zenoh's threads, and a slow disk never blocks them (a full ring drops its oldest samples).
+Samples wait in a Zenoh ring channel that a writer thread drains every 2 ms (:class:`Recorder`): no Python
+code runs on Zenoh's threads, and a slow disk never blocks them (a full ring drops its oldest samples). The
+receive time (``log_time``) is the drain's, so a message's latency in the report is at most 2 ms too long.
 """
 
 from __future__ import annotations
@@ -156,15 +157,17 @@ class Recorder:
     """Subscribe to ``key_expr`` on ``session`` and write everything into an :class:`McapSink`.
 
     The samples wait in a Zenoh channel (in Zenoh, not a Python callback on Zenoh's threads) and a writer thread
-    drains it every ``drain_s``: a hundred wake-ups per second instead of one thread switch per sample, and no
-    Python code on Zenoh's threads. The channel is a ring of ``max_backlog`` samples: a writer that falls that far
-    behind (a stalled disk) loses the oldest ones, and never blocks Zenoh (a FIFO channel would). Measured in
-    ``make run`` (seven streams, ~4,500 samples/s): 40 % of a core with a callback and a queue, 26 % this way.
-    The payloads are written as they are; a malformed one is counted by the sink and dropped.
+    drains it every ``drain_s``: 500 wake-ups per second instead of one thread switch per sample, and no Python
+    code on Zenoh's threads; ``log_time`` is the drain's time (at most ``drain_s`` late). The channel is a ring of
+    ``max_backlog`` samples: a writer that falls that far behind (a stalled disk) loses the oldest ones, and never
+    blocks Zenoh (a FIFO channel would). Measured in ``make run`` (seven streams, ~4,500 samples/s): 40 % of a core
+    with a callback and a queue, 28 % this way (26 % draining every 10 ms, but then the report's latencies came
+    out 6 ms too long at p50). The payloads are written as they are; a malformed one is counted by the sink and
+    dropped.
     """
 
     def __init__(self, session: Any, key_expr: str, sink: McapSink, max_backlog: int = 1_000_000,
-                 drain_s: float = 0.01) -> None:
+                 drain_s: float = 0.002) -> None:
         import zenoh
 
         self._session = session
