@@ -28,6 +28,7 @@ from benchmarks import (
     bench_loop,
     bench_recorder,
     bench_seat,
+    bench_stack,
     bench_traffic,
     bench_vehicle,
 )
@@ -45,6 +46,7 @@ BENCHMARKS: dict[str, Runner] = {
     "seat": bench_seat.run,
     "haptics": bench_haptics.run,
     "cosim": bench_cosim.run,
+    "stack": bench_stack.run,
 }
 
 

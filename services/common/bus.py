@@ -172,8 +172,8 @@ def open_router(listen: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,), zenoh_conf
 class _Counter:
     """Counts of one key in one node; updated from Zenoh threads under a lock."""
 
-    __slots__ = ("_lock", "_snap_count", "_snap_t", "_t0", "count", "direction", "dropped", "key",
-                 "last_error", "rate")
+    __slots__ = ("_lock", "_snap_count", "_snap_t", "_t0", "count", "direction", "dropped", "key", "last_error",
+                 "nominal_hz", "rate")
 
     def __init__(self, key: str, direction: str) -> None:
         self.key = key
@@ -182,6 +182,7 @@ class _Counter:
         self.dropped = 0
         self.last_error = ""
         self.rate = 0.0
+        self.nominal_hz = 0.0
         self._lock = threading.Lock()
         self._t0 = self._snap_t = time.monotonic()
         self._snap_count = 0
@@ -207,7 +208,8 @@ class _Counter:
                     self.rate = (self.count - self._snap_count) / dt
                     self._snap_t, self._snap_count = now, self.count
             return KeyStats(key=self.key, direction=self.direction, count=self.count,
-                            rate_hz=max(self.rate, 0.0), dropped=self.dropped, last_error=self.last_error)
+                            rate_hz=max(self.rate, 0.0), nominal_hz=self.nominal_hz, dropped=self.dropped,
+                            last_error=self.last_error)
 
 
 # --- typed endpoints -------------------------------------------------------------------------------
@@ -367,9 +369,10 @@ class Node:
 
     # endpoints
 
-    def publisher(self, key: str, cls: type[M], *, express: bool = True,
-                  block: bool = False, priority: zenoh.Priority | None = None) -> Publisher[M]:
-        """A typed publisher. ``block=True`` makes put wait rather than drop under congestion."""
+    def publisher(self, key: str, cls: type[M], *, express: bool = True, block: bool = False,
+                  priority: zenoh.Priority | None = None, nominal_hz: float = 0.0) -> Publisher[M]:
+        """A typed publisher. ``block=True`` makes put wait rather than drop under congestion. ``nominal_hz``: the
+        rate it is meant to keep, reported in the status (0: no fixed rate)."""
         pub = self.session.declare_publisher(
             key,
             encoding=zenoh.Encoding.APPLICATION_JSON,
@@ -379,6 +382,7 @@ class Node:
         )
         self._entities.append(pub)
         counter = _Counter(key, "pub")
+        counter.nominal_hz = nominal_hz
         self._counters.append(counter)
         return Publisher(pub, key, cls, counter)
 

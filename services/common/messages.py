@@ -168,7 +168,7 @@ class DriverInput(Message, kw_only=True):
 
 
 class VehicleState(Message, kw_only=True):
-    """State of the simulated car (``minisim/<cabin>/vehicle/state``), published at 1 kHz."""
+    """State of the simulated car (``minisim/<cabin>/vehicle/state``), published at 250 Hz (integrated at 1 kHz)."""
 
     x: float = 0.0
     """Centre of gravity, world frame [m]."""
@@ -220,6 +220,9 @@ class VehicleState(Message, kw_only=True):
     """Mean front road-wheel steer angle [rad]."""
     lane: str = ""
     """Lane id in the traffic network, when known."""
+    input_stamp_ns: int = 0
+    """``stamp_ns`` of the ``driver/input`` the step integrated (0: none): hop by hop, what the gateway
+    measures the driver → CAN latency with."""
 
 
 # --- cueing / seat / haptics -----------------------------------------------------------------------
@@ -240,6 +243,9 @@ class PlatformSetpoint(Message, kw_only=True):
     """[rad/s]"""
     algorithm: str = "classical"
     """Cueing algorithm that produced it."""
+    input_stamp_ns: int = 0
+    """``stamp_ns`` of the ``driver/input`` this sample's chain started from (0: none): hop by hop, what the gateway
+    measures the driver → CAN latency with."""
 
 
 class SeatSetpoint(Message, kw_only=True):
@@ -253,6 +259,9 @@ class SeatSetpoint(Message, kw_only=True):
     """[rad/s²]"""
     part: str = "seat"
     """'seat' (whole seat) or 'back' (seat back only)."""
+    input_stamp_ns: int = 0
+    """``stamp_ns`` of the ``driver/input`` this sample's chain started from (0: none): hop by hop, what the gateway
+    measures the driver → CAN latency with."""
 
 
 class HapticsTorque(Message, kw_only=True):
@@ -262,6 +271,9 @@ class HapticsTorque(Message, kw_only=True):
     """Wheel motor torque, positive counter-clockwise (to the left) [N·m]."""
     injected_damping: NonNegative = 0.0
     """Damping the passivity controller added in this step [N·m·s/rad]."""
+    input_stamp_ns: int = 0
+    """``stamp_ns`` of the ``driver/input`` this sample's chain started from (0: none): hop by hop, what the gateway
+    measures the driver → CAN latency with."""
 
 
 # --- drives ----------------------------------------------------------------------------------------
@@ -438,6 +450,9 @@ class KeyStats(Part, kw_only=True):
     """Messages published or delivered."""
     rate_hz: NonNegative = 0.0
     """Rate over the last status window [Hz]."""
+    nominal_hz: NonNegative = 0.0
+    """The rate the publisher is meant to keep [Hz] (what the run's verdict compares with); 0: no fixed rate
+    (commands, events) or a subscriber."""
     dropped: int = 0
     """Malformed payloads dropped (subscribers) or publish errors (publishers)."""
     last_error: str = ""

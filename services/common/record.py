@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -322,15 +322,18 @@ def _is_complete(path: str | Path) -> bool:
         return False
 
 
-def read_messages(path: str | Path, *, allow_truncated: bool = True) -> Iterator[Recorded]:
-    """Every message of a recording in log-time order; a file without footer is read up to its damage."""
+def read_messages(path: str | Path, *, allow_truncated: bool = True,
+                  topics: Iterable[str] | None = None) -> Iterator[Recorded]:
+    """Every message of a recording (of ``topics`` only, if given) in log-time order; a file without footer is
+    read up to its damage."""
+    wanted = list(topics) if topics is not None else None
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
             summary = reader.get_summary()
             if summary is None:
                 raise McapError("no summary")
-            for schema, ch, msg in reader.iter_messages(log_time_order=True):
+            for schema, ch, msg in reader.iter_messages(topics=wanted, log_time_order=True):
                 yield Recorded(ch.topic, ch.message_encoding, schema.name if schema else "",
                                msg.log_time, msg.publish_time, msg.data)
             return
@@ -341,6 +344,8 @@ def read_messages(path: str | Path, *, allow_truncated: bool = True) -> Iterator
     items = []
     try:
         for schema, ch, msg in _stream_records(path):
+            if wanted is not None and ch.topic not in wanted:
+                continue
             items.append(Recorded(ch.topic, ch.message_encoding, schema.name if schema else "",
                                   msg.log_time, msg.publish_time, msg.data))
     except TruncatedRecording as exc:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import msgspec
 
+from services.common import rates
 from services.common.cli import Parser, UsageError, parse, positive_float, run_cli, setup_logging
 from services.common.record import McapSink
 from services.cueing import algorithms
@@ -44,8 +45,9 @@ def parser(prog: str = "minisim cosim") -> Parser:
     r.add_argument("--sync-hz", type=positive_float, default=GatewayOptions().sync_hz, metavar="HZ",
                    help=f"the gateway's SYNC rate ({GatewayOptions().sync_hz:g})")
     r.add_argument("--cueing-hz", type=positive_float, default=None, metavar="HZ",
-                   help="the cueing's rate (1000, 100 for mpc)")
-    r.add_argument("--seat-hz", type=positive_float, default=1000.0, metavar="HZ", help="the seat's rate (1000)")
+                   help=f"the cueing's rate ({rates.CUEING_HZ:g}, {rates.CUEING_MPC_HZ:g} for mpc)")
+    r.add_argument("--seat-hz", type=positive_float, default=rates.SEAT_HZ, metavar="HZ",
+                   help=f"the seat's rate ({rates.SEAT_HZ:g})")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no closing line")
     return p
 
@@ -70,7 +72,7 @@ def _run(args: argparse.Namespace, prog: str) -> int:
     if not out.parent.is_dir():
         raise UsageError(f"--output {out}: folder {out.parent} does not exist")
     sync = args.sync_hz
-    state_every = max(1, round(sync / 250.0))         # drives/state at 250 Hz, as the live gateway's default
+    state_every = max(1, round(sync / rates.DRIVES_STATE_HZ))   # as the live gateway's default
     o = CosimOptions(scenario=args.scenario, condition=args.condition, algorithm=args.algorithm,
                      driver=args.driver, profile=args.profile, duration=args.duration, seed=args.seed,
                      cueing_hz=args.cueing_hz, seat_hz=args.seat_hz,

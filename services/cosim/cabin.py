@@ -3,10 +3,12 @@ gateway core and the drive emulator — every one through its real core and the 
 Zenoh, no wall clock.
 
 One loop at the vehicle's rate (the master clock, 1 kHz); every other service runs on the ticks its live rate
-gives (driver and traffic 100 Hz, cueing and seat at their rate, haptics 1 kHz, the SYNC at the gateway's rate
-with ``drives/state`` every ``state_every``-th cycle). Within a tick the order is the data flow of DESIGN.md:
+gives (services.common.rates: driver and traffic 100 Hz, ``vehicle/state`` every 4th step, cueing and seat at
+its rate, the SYNC at the gateway's rate with ``drives/state`` and ``haptics/torque`` every ``state_every``-th
+cycle; the haptic wheel loop in the SYNC loop, as the live gateway's ``--haptics``). Within a tick the order is
+the data flow of DESIGN.md:
 
-    traffic (the ego from the newest vehicle state) → driver → vehicle → cueing → seat → haptics → gateway + drives
+    traffic (the ego from the newest vehicle state) → driver → vehicle → cueing → seat → haptics + gateway + drives
 
 each taking the newest message of the others, as a mailbox would (a message made later in the same tick is seen
 at the next one, as over a bus). Every message is written to the MCAP recording with the channels and schemas of
@@ -28,13 +30,12 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 
-from services.common import messages
+from services.common import messages, rates
 from services.common.keys import WORLD_TRAFFIC, CabinKeys
 from services.common.messages import (
     DriverInput,
-    DrivesState,
-    HapticsTorque,
     PlatformSetpoint,
     SeatSetpoint,
     VehicleState,
@@ -48,7 +49,8 @@ from services.driver import models as driver_models
 from services.driver.runner import DriverRunner, lane_of, read_replay
 from services.gateway_can.gateway import GatewayOptions
 from services.haptics.controller import load_haptics_params
-from services.haptics.runner import RUNNING_MODES, HapticsRunner, wheel_axis
+from services.haptics.runner import HapticsRunner
+from services.haptics.wheel_loop import WheelLoop
 from services.seat import cueing as seat_cueing
 from services.seat.runner import SeatRunner
 from services.traffic.convert import road_message, traffic_message
@@ -56,7 +58,6 @@ from services.traffic.coupling import Pose
 from services.vehicle.model import load_vehicle_params
 from services.vehicle.runner import VehicleRunner
 
-DRIVES_STALE_S = 0.02
 """Haptics: wheel feedback older than this is stale (the haptics node's --stale default)."""
 VEHICLE_STALE_S = 0.1
 """Haptics: a vehicle state older than this is stale (the haptics node's --vehicle-stale default)."""
@@ -75,12 +76,13 @@ class CosimOptions:
     duration: float = 70.0
     seed: int = 0
     cabin: str = "cab0"
-    vehicle_hz: float = 1000.0
-    driver_hz: float = 100.0
-    traffic_hz: float = 100.0
+    vehicle_hz: float = rates.VEHICLE_HZ
+    vehicle_publish_hz: float = rates.VEHICLE_PUBLISH_HZ
+    driver_hz: float = rates.DRIVER_HZ
+    traffic_hz: float = rates.TRAFFIC_HZ
     cueing_hz: float | None = None
-    """None: the cueing node's default (1000, 100 for mpc)."""
-    seat_hz: float = 1000.0
+    """None: the cueing node's default (services.common.rates.cueing_hz)."""
+    seat_hz: float = rates.SEAT_HZ
     gateway: GatewayOptions = field(default_factory=GatewayOptions)
 
     def every(self, rate: float, what: str) -> int:
@@ -124,6 +126,8 @@ class Figures:
     track_sq: float = 0.0
     track_n: int = 0
     first_running: float | None = None
+    latency_ns: dict[str, list[int]] = field(default_factory=dict)
+    """Per axis: simulated driver → CAN latency of each driver input (the design's, without transport)."""
 
 
 class Cabin:
@@ -139,12 +143,12 @@ class Cabin:
         self.dt = 1.0 / o.vehicle_hz
         self.e_driver = o.every(o.driver_hz, "driver")
         self.e_traffic = o.every(o.traffic_hz, "traffic")
-        cue_hz = o.cueing_hz or (100.0 if o.algorithm == "mpc" else 1000.0)
+        self.e_vehicle = o.every(o.vehicle_publish_hz, "vehicle/state")
+        cue_hz = o.cueing_hz or rates.cueing_hz(o.algorithm)
         self.e_cueing = o.every(cue_hz, "cueing")
         self.e_seat = o.every(o.seat_hz, "seat")
         self.e_sync = o.every(o.gateway.sync_hz, "SYNC")
         hp = load_haptics_params()
-        self.e_haptics = o.every(1.0 / hp.controller.dt, "haptics")
         cond = condition(o.condition) if o.condition else None
         limits = cond.limits if cond is not None else cabin_limits()
         self.rail_on = cond.rail if cond is not None else True
@@ -166,7 +170,7 @@ class Cabin:
             self.cueing = CueingRunner(o.algorithm, limits, 1.0 / cue_hz)
             self.seat = SeatRunner(seat_cueing.params_for("seat", o.condition, 1.0 / o.seat_hz),
                                    o.condition or "full")
-            self.haptics = HapticsRunner(hp)
+            self.wheel = WheelLoop(HapticsRunner(hp), o.gateway.sync_hz)   # in the SYNC loop, as live
             self.chain = DriveChain(o.gateway, seed=o.seed, bus="lockstep")
         except BaseException:
             self.world.close()
@@ -194,7 +198,7 @@ class Cabin:
 
     def step(self, k: int) -> None:
         """Tick ``k`` ≥ 1 (simulated time k·dt)."""
-        self.t = t = k * self.dt
+        self.t = k * self.dt
         b, keys, f, w = self.boxes, self.keys, self.f, self.wall_ns
         clock = time.perf_counter_ns
         vs: VehicleState | None = b[keys.vehicle_state].msg
@@ -217,34 +221,31 @@ class Cabin:
             self._emit(keys.driver_input, self.driver.command(vs, traffic))
         t0 = clock()
         w["driver"] += t0 - t1
-        u: DriverInput | None = b[keys.driver_input].msg
-        vs = self.vehicle.advance(u)
-        self._emit(keys.vehicle_state, vs)
-        ax = vs.head_specific_force[0]
+        if k % self.e_vehicle == 0:
+            # as the live node: a wake-up integrates e_vehicle 1 ms steps with the newest input, then publishes
+            u: DriverInput | None = b[keys.driver_input].msg
+            vs = self.vehicle.advance(u, self.e_vehicle)
+            self._emit(keys.vehicle_state, vs)
         t1 = clock()
         w["vehicle"] += t1 - t0
-        if k % self.e_cueing == 0:
+        ax = vs.head_specific_force[0] if vs is not None else 0.0
+        if k % self.e_cueing == 0 and vs is not None:
             sp = self.cueing.feed(vs.t, ax)
             if sp is not None:
+                sp.input_stamp_ns = vs.input_stamp_ns
                 self._emit(keys.platform_setpoint, sp)
         t0 = clock()
         w["cueing"] += t0 - t1
-        if k % self.e_seat == 0:
+        if k % self.e_seat == 0 and vs is not None:
             psp: PlatformSetpoint | None = b[keys.platform_setpoint].msg
             a_rail = psp.acceleration if psp is not None and self.rail_on else 0.0
             ssp = self.seat.feed(vs.t, ax, a_rail)
             if ssp is not None:
+                ssp.input_stamp_ns = vs.input_stamp_ns
                 self._emit(keys.seat_setpoint, ssp)
         t1 = clock()
         w["seat"] += t1 - t0
-        if k % self.e_haptics == 0:
-            dbox = b[keys.drives_state]
-            ds: DrivesState | None = dbox.msg
-            axis = wheel_axis(ds) if ds is not None else None
-            fresh = ds is not None and t - dbox.t_arrived <= DRIVES_STALE_S and ds.mode in RUNNING_MODES
-            self._emit(keys.haptics_torque, self.haptics.tick(axis, fresh, vs, True, ds.t if ds is not None else t))
         t0 = clock()
-        w["haptics"] += t0 - t1
         if k % self.e_sync == 0:
             self._gateway(k // self.e_sync)
         w["gateway+drives"] += clock() - t0
@@ -253,13 +254,20 @@ class Cabin:
         b, keys, f, c = self.boxes, self.keys, self.f, self.chain
         sp: PlatformSetpoint | None = b[keys.platform_setpoint].msg
         ss: SeatSetpoint | None = b[keys.seat_setpoint].msg
-        ht: HapticsTorque | None = b[keys.haptics_torque].msg
+        g = c.gateway
+        vs: VehicleState | None = b[keys.vehicle_state].msg
+        t0 = time.perf_counter_ns()
+        wheel = self.wheel.cycle(g, vs, vs is not None, g.state_time())
+        self.wall_ns["haptics"] += time.perf_counter_ns() - t0
         c.step({
             "rail": (b[keys.platform_setpoint].count, sp.t, sp.position, sp.velocity) if sp else (0, 0.0, None, 0.0),
             "seat": (b[keys.seat_setpoint].count, ss.t, ss.angle, ss.rate) if ss else (0, 0.0, None, 0.0),
-            "wheel": (b[keys.haptics_torque].count, ht.t, ht.torque, 0.0) if ht else (0, 0.0, None, 0.0),
-        })
-        g = c.gateway
+            "wheel": wheel,
+        }, {"rail": sp.input_stamp_ns if sp else 0, "seat": ss.input_stamp_ns if ss else 0,
+            "wheel": self.wheel.last.input_stamp_ns if self.wheel.last is not None else 0})
+        now_ns = round(self.t * 1e9)
+        for axis, stamp in g.effects:
+            f.latency_ns.setdefault(axis, []).append(now_ns - stamp)
         period = 1.0 / self.o.gateway.sync_hz
         f.mode_s[g.mode] = f.mode_s.get(g.mode, 0.0) + period
         if g.fault and (not f.faults or f.faults[-1] != g.fault):
@@ -282,6 +290,8 @@ class Cabin:
             f.max_seat_abs = max(f.max_seat_abs, abs(seat.env.position))
         if cycle % self.o.gateway.state_every == 0:
             self._emit(keys.drives_state, g.drives_state(g.state_time(), 0, 0))
+            if self.wheel.last is not None:
+                self._emit(keys.haptics_torque, self.wheel.last)
 
     # --- the run ---
 
@@ -345,6 +355,11 @@ class Cabin:
                 "seat_max_abs_deg": round(math.degrees(f.max_seat_abs), 9),
                 "rail_tracking_rms_m": round(math.sqrt(f.track_sq / f.track_n), 9) if f.track_n else None,
             },
+            "driver_to_can_ms": {
+                axis: {"p50": round(float(np.percentile(v, 50)) / 1e6, 6),
+                       "p99": round(float(np.percentile(v, 99)) / 1e6, 6),
+                       "max": round(max(v) / 1e6, 6), "samples": len(v)}
+                for axis, v in sorted(f.latency_ns.items())},
             "traffic": {"collisions": f.collisions,
                         "min_gap_m": round(f.min_gap, 6) if math.isfinite(f.min_gap) else None},
             "channels": channels,
@@ -354,9 +369,9 @@ class Cabin:
         """Each channel's rate in a live run [Hz] (what the verdict compares with)."""
         o, k = self.o, self.keys
         cue_hz = o.vehicle_hz / self.e_cueing
-        return {k.vehicle_state: o.vehicle_hz, k.driver_input: o.driver_hz, WORLD_TRAFFIC: o.traffic_hz,
+        return {k.vehicle_state: o.vehicle_publish_hz, k.driver_input: o.driver_hz, WORLD_TRAFFIC: o.traffic_hz,
                 k.platform_setpoint: cue_hz, k.seat_setpoint: o.vehicle_hz / self.e_seat,
-                k.haptics_torque: o.vehicle_hz / self.e_haptics,
+                k.haptics_torque: o.gateway.sync_hz / o.gateway.state_every,
                 k.drives_state: o.gateway.sync_hz / o.gateway.state_every}
 
 

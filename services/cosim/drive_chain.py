@@ -145,15 +145,16 @@ class DriveChain:
             raise err[0]
         return out[0]
 
-    def step(self, setpoints: Setpoints | None = None) -> list[can.Message]:
-        """One SYNC period (see the module docstring); returns the frames the gateway sent."""
+    def step(self, setpoints: Setpoints | None = None, stamps: Mapping[str, int] | None = None) -> list[can.Message]:
+        """One SYNC period (see the module docstring); returns the frames the gateway sent. ``stamps[axis]``: the
+        newest setpoint's ``input_stamp_ns`` (``Gateway.effects`` then says which targets first carry them)."""
         if self.gateway.booting:
             self._serve_boot()
         self.k += 1
         now = self.t
         self.drives.tick(now)
         self.received = self.take_frames()
-        out = self.gateway.step(now, setpoints or {}, self.received)
+        out = self.gateway.step(now, setpoints or {}, self.received, 1, stamps)
         for f in out:
             self.gw_bus.send(f)
         self.drives.pump()

@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from services.common import rates
 from services.common.bus import Node
 from services.common.cli import Parser, add_bus_arguments, run_service
 from services.cueing import algorithms
@@ -19,7 +20,8 @@ def parser(prog: str = "minisim-cueing") -> Parser:
     p.add_argument("--condition", default=None, help="condition of config/conditions.toml (default: full rail)")
     p.add_argument("--params", default=None, metavar="FILE.toml", help="algorithm parameters ([<algorithm>] table)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
-                   help="algorithm rate; default 1000 (the vehicle's), 100 for mpc")
+                   help=f"algorithm rate; default {rates.CUEING_HZ:g} (vehicle/state's), "
+                        f"{rates.CUEING_MPC_HZ:g} for mpc")
     p.add_argument("--tilt", action="store_true", help="tilt coordination (platform or seat with pitch DOF)")
     add_bus_arguments(p)
     return p
@@ -28,7 +30,7 @@ def parser(prog: str = "minisim-cueing") -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         limits = condition(args.condition).limits if args.condition else cabin_limits()
-        rate = args.rate or (100.0 if args.algorithm == "mpc" else 1000.0)
+        rate = args.rate or rates.cueing_hz(args.algorithm)
         runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=args.tilt, params_file=args.params)
         return run_node(node, runner)
 

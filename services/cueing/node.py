@@ -22,7 +22,8 @@ def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5) -> int:
     """Loop until ``node.stop_event``: wait for a new vehicle state, step, publish."""
     wake = threading.Event()
     inbox = node.latest(node.keys.vehicle_state, VehicleState, wake=wake)
-    pub = node.publisher(node.keys.platform_setpoint, PlatformSetpoint)
+    # one step per sample: the algorithm's rate when vehicle/state comes at least that often (the default)
+    pub = node.publisher(node.keys.platform_setpoint, PlatformSetpoint, nominal_hz=1.0 / runner.dt)
     node.status_extra = runner.figures
     node.ready()
     last_count = 0
@@ -33,6 +34,7 @@ def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5) -> int:
         last_count = inbox.count
         sp = runner.feed(vs.t, vs.head_specific_force[0])
         if sp is not None:
+            sp.input_stamp_ns = vs.input_stamp_ns
             pub.put(sp)
     return 0
 

@@ -7,6 +7,7 @@ import dataclasses
 import sys
 from collections.abc import Sequence
 
+from services.common import rates
 from services.common.bus import Node, query_one
 from services.common.cli import Parser, UsageError, add_bus_arguments, run_service
 from services.common.keys import WORLD_ROAD
@@ -23,7 +24,8 @@ def parser(prog: str = "minisim-driver") -> Parser:
                    help="auto (driver model) or replay:FILE (CSV: t, throttle, brake, clutch, gear, steer)")
     p.add_argument("--transmission", choices=("automatic", "manual"), default="automatic")
     p.add_argument("--seed", type=int, default=0, help="seed of the perception noise (0)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="decision rate (100)")
+    p.add_argument("--rate", type=float, default=rates.DRIVER_HZ, metavar="HZ",
+                   help=f"decision rate ({rates.DRIVER_HZ:g})")
     p.add_argument("--perception-coupling", type=float, default=None, metavar="W",
                    help="blend the simulator's vestibular cue into the acceleration estimate with weight W (0…1)")
     p.add_argument("--profiles", default=None, metavar="FILE.toml", help="profile file (config/drivers.toml)")

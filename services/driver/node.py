@@ -24,7 +24,7 @@ def run_node(node: Node, runner: DriverRunner, rate_hz: float) -> int:
     vehicle = node.latest(node.keys.vehicle_state, VehicleState)
     traffic = node.latest(WORLD_TRAFFIC, WorldTraffic)
     cues = node.latest(node.keys.platform_setpoint, PlatformSetpoint) if runner.params.perception_coupling else None
-    pub = node.publisher(node.keys.driver_input, DriverInput)
+    pub = node.publisher(node.keys.driver_input, DriverInput, nominal_hz=rate_hz)
     loop = node.loop = RateLoop(rate_hz)
     node.status_extra = lambda: {"steps": runner.steps, "source": "replay" if runner.replay else "auto",
                                  "has_traffic": traffic.count > 0, "has_vehicle": vehicle.count > 0}

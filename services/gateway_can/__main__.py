@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from collections.abc import Sequence
@@ -10,9 +11,10 @@ from pathlib import Path
 
 import can
 
-from services.common import canbus
+from services.common import canbus, rates
 from services.common.bus import Node
 from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, run_service
+from services.common.params import ConfigError
 from services.drives import objects as ob
 from services.drives.axes import make_axes, parse_axes
 from services.drives.bus import DriveBus
@@ -21,6 +23,9 @@ from services.gateway_can.cabin import CabinDecoder, load_dbc
 from services.gateway_can.gateway import Gateway, GatewayOptions
 from services.gateway_can.master import Master, MasterConfig
 from services.gateway_can.node import run_node
+from services.haptics.controller import load_haptics_params
+from services.haptics.runner import HapticsRunner
+from services.haptics.wheel_loop import WheelLoop
 from services.platform import plant
 
 
@@ -59,6 +64,12 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
                    help="run the emulated drives in this process, on an in-process bus (one machine without "
                         "drives: no minisim-drives, no udp_multicast; the --can-* options are not used)")
     p.add_argument("--seed", type=int, default=0, help="with --emulate-drives: seed of the sensor noise (0)")
+    p.add_argument("--haptics", action="store_true",
+                   help="close the haptic wheel loop here, at every SYNC (services/haptics beside the CAN master; "
+                        "vehicle/state in, haptics/torque published with drives/state), instead of taking "
+                        "haptics/torque from minisim-haptics")
+    p.add_argument("--haptics-params", default=None, metavar="FILE.toml",
+                   help="with --haptics: haptics parameters (default config/haptics.toml)")
     p.add_argument("--verbose", "-v", action="store_true")
     add_bus_arguments(p)
     return p
@@ -84,6 +95,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         for a in names:
             if not ob.eds_path(a, args.eds_dir).is_file():
                 raise UsageError(f"EDS file not found: {ob.eds_path(a, args.eds_dir)}")
+        wheel = None
+        if args.haptics:
+            if "wheel" not in names:
+                raise UsageError("--haptics needs the wheel axis in --axes")
+            try:
+                wheel = WheelLoop(HapticsRunner(load_haptics_params(args.haptics_params)), args.sync_hz)
+            except ConfigError as exc:
+                raise UsageError(str(exc)) from None
         limits = safety.load_limits(args.limits)
         platform = plant.load_platform(args.platform)
         if args.seed < 0:
@@ -98,11 +117,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         gopts = GatewayOptions(sync_hz=args.sync_hz, state_every=round(every), boot_timeout=args.boot_timeout,
-                               cabin_every=max(1, round(args.sync_hz / 100.0)), catch_up=catch_up)
+                               cabin_every=max(1, round(args.sync_hz / rates.DRIVER_HZ)), catch_up=catch_up)
         decoder = CabinDecoder(load_dbc()) if args.cabin_input else None
         drives: DriveBus | None = None
         bus: can.BusABC
         if args.emulate_drives:
+            if not args.verbose:   # canopen's SDO server logs every transfer at INFO
+                logging.getLogger("canopen").setLevel(logging.WARNING)
             if args.cabin_input:
                 raise UsageError("--cabin-input needs the cabin board's frames: run minisim-drives --cabin-trace")
             try:
@@ -126,10 +147,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                               heartbeat_ms=args.heartbeat_ms), listeners=listeners)
             try:
                 gw = Gateway(master, limits, gopts, platform)
-                node.log.info("gateway on %s: SYNC %g Hz, drives/state %g Hz, axes %s", where, args.sync_hz,
-                              args.state_rate, ",".join(names))
+                node.log.info("gateway on %s: SYNC %g Hz, drives/state %g Hz, axes %s%s", where, args.sync_hz,
+                              args.state_rate, ",".join(names),
+                              f", haptic wheel loop here ({wheel.steps} controller steps per SYNC)" if wheel else "")
                 return run_node(node, gw, bitrate=opts.bitrate, cabin_decoder=decoder, realtime=args.realtime,
-                                drives=drives)
+                                drives=drives, wheel=wheel)
             finally:
                 master.close()
         finally:

@@ -42,7 +42,8 @@ Gateway modes (``DrivesState.mode``):
 * ``hold`` (command, or the end of ``neutral``) — stop where they are and stay.
 * ``quick_stop`` — ``safety/estop`` active: CiA 402 quick stop (controlword 0x02) on every drive, latched
   (``estop`` True) until the e-stop is released **and** a ``reset`` command arrives.
-* ``fault`` — a drive's heartbeat lost, an EMCY, a refused enable, a failed boot: the healthy CSP axes go to
+* ``fault`` — a drive's heartbeat lost, an EMCY, a refused enable, a failed boot: the healthy CSP axes, and
+  those whose only fault is a lost heartbeat (alive but silent, e.g. a stalled process), go to
   neutral through the envelope, then are disabled (shutdown 0x06: RPDOs keep carrying the controlword and the
   actual position as target, which a disabled drive ignores); the wheel's torque ramps to 0, then it is disabled.
   ``reset`` re-boots the axes that lost communication, fault-resets the others (controlword bit 7 edge) and
@@ -51,10 +52,11 @@ Gateway modes (``DrivesState.mode``):
 A drive that never boots does not stop the gateway: it stays up in ``fault`` with the reason (so ``minisim up``
 and ``minisim status`` show it) and tries again on ``reset``.
 
-``drives/state`` is published every ``--state-rate`` (default 250 Hz, every 4th SYNC), not at 1 kHz: building and
-putting one costs ~30 µs in the gateway (and as much again in every subscriber), on top of a cycle of ~450 µs
-that already takes half a core on the 2-CPU machines; 250 Hz is ample for evaluating the perceived cues.
-``--state-rate 1000`` gives every SYNC (e.g. for a haptics loop that wants wheel feedback at 1 kHz).
+The SYNC runs at 500 Hz by default (services.common.rates: what a real 1 Mbit/s bus carries with three axes).
+``drives/state`` is published every ``--state-rate`` (default 250 Hz, every 2nd SYNC): building and putting one
+costs ~30 µs in the gateway (and as much again in every subscriber); 250 Hz is ample for evaluating the perceived
+cues. ``--state-rate 500`` gives every SYNC. The haptic wheel loop closes in the gateway's loop (``--haptics``,
+services.haptics.wheel_loop), so it needs no wheel feedback over Zenoh.
 
 Commands (``gateway_can/command``) are carried out once per ``seq`` (the seqs carried out recently are kept);
 ``drives/state.command_seq`` acknowledges them. ``safety/estop`` and commands arrive on Zenoh threads and are
@@ -74,6 +76,7 @@ from typing import Any
 import can
 import numpy as np
 
+from services.common import rates
 from services.common.messages import AxisState, DrivesState, EStop, GatewayCommand
 from services.drives import objects as ob
 from services.gateway_can import kalman, safety
@@ -86,9 +89,9 @@ MODES = ("idle", "homing", "running", "neutral", "hold", "quick_stop", "fault")
 
 @dataclass(frozen=True, slots=True)
 class GatewayOptions:
-    sync_hz: float = 1000.0
-    state_every: int = 4
-    """Publish drives/state every N cycles (4 at 1 kHz = 250 Hz)."""
+    sync_hz: float = rates.SYNC_HZ
+    state_every: int = round(rates.SYNC_HZ / rates.DRIVES_STATE_HZ)
+    """Publish drives/state every N cycles (2 at 500 Hz = 250 Hz)."""
     boot_timeout: float = 5.0
     extrapolate: float = 0.010
     """[s] a setpoint stream whose newest sample arrived longer ago than this is stale (< the watchdog)."""
@@ -98,8 +101,8 @@ class GatewayOptions:
     """|position − neutral| below which a CSP axis is at neutral [m, rad]."""
     rest_velocity: Mapping[str, float] = field(default_factory=lambda: {"rail": 0.005, "seat": math.radians(0.5)})
     """|velocity| below which a CSP axis is at rest [m/s, rad/s]."""
-    cabin_every: int = 10
-    """driver/input every N cycles with the cabin input (10 at 1 kHz = 100 Hz)."""
+    cabin_every: int = round(rates.SYNC_HZ / 100.0)
+    """driver/input every N cycles with the cabin input (5 at 500 Hz = 100 Hz)."""
     catch_up: int = 0
     """After a stall, send up to this many overdue SYNCs at once instead of skipping them (services.common.loop).
     For the emulated drives (one plant period per SYNC) it keeps every cycle: the CLI uses 50 on the emulated
@@ -157,9 +160,12 @@ class SetpointInput:
     resyncs: int = 0
     has_rate: bool = False
     buf: collections.deque[tuple[float, float, float]] = field(default_factory=lambda: collections.deque(maxlen=64))
+    stamps: collections.deque[int] = field(default_factory=lambda: collections.deque(maxlen=64))
+    """``input_stamp_ns`` of each sample in ``buf`` (same length)."""
 
-    def push(self, count: int, t: float, value: float | None, rate: float, now: float) -> None:
-        """Take the mailbox's newest message (``count`` changes with every new one)."""
+    def push(self, count: int, t: float, value: float | None, rate: float, now: float, stamp: int = 0) -> None:
+        """Take the mailbox's newest message (``count`` changes with every new one); ``stamp``: its
+        ``input_stamp_ns``."""
         if value is None or count == self.count:
             return
         self.count = count
@@ -168,11 +174,14 @@ class SetpointInput:
             if t > buf[-1][0] - self.resync:
                 return                    # a repeated or reordered sample
             buf.clear()                   # the publisher's clock went back (restarted): start again
+            self.stamps.clear()
         if self.arrived is not None and now - self.arrived > self.horizon:
             buf.clear()                   # after a stale gap: a new segment, no interpolation across the gap
+            self.stamps.clear()
         if rate != 0.0:
             self.has_rate = True
         buf.append((t, value, rate))
+        self.stamps.append(stamp)
         self.arrived = now
         self.samples += 1
 
@@ -221,6 +230,20 @@ class SetpointInput:
         return ((2 * u3 - 3 * u2 + 1) * x0 + (u3 - 2 * u2 + u) * h * v0 + (3 * u2 - 2 * u3) * x1
                 + (u3 - u2) * h * v1)
 
+    def effect_stamp(self) -> int:
+        """``input_stamp_ns`` of the newest sample the value played at ``tau`` depends on: the right end of the
+        interpolated segment (the newest sample when extrapolating or holding); 0 when none."""
+        buf = self.buf
+        if not buf:
+            return 0
+        tau = self.tau
+        if self.hold or tau is None or tau >= buf[-1][0]:
+            return self.stamps[-1]
+        i = len(buf) - 1
+        while i > 0 and buf[i - 1][0] > tau:
+            i -= 1
+        return self.stamps[i]
+
     def _slope(self, i: int) -> float:
         buf = self.buf
         lo, hi = buf[max(i - 1, 0)], buf[min(i + 1, len(buf) - 1)]
@@ -248,6 +271,8 @@ class Axis:
     was_enabled: bool = False
     armed: bool = False
     target: float = 0.0
+    effect_stamp: int = 0
+    """Newest driver-input stamp a target of this axis has carried."""
 
     @property
     def fault(self) -> str:
@@ -290,6 +315,15 @@ class Gateway:
             self.axes[name] = ax
         self.mode = "idle"
         self.fault = ""
+        self.mode_periods: dict[str, int] = {}
+        """SYNC periods spent in each mode (skipped deadlines included): the run's verdict."""
+        self.effects: list[tuple[str, int]] = []
+        """This cycle's (axis, input_stamp_ns) of driver inputs whose effect a target carries for the first time."""
+        self.faults_seen: list[str] = []
+        """Every fault entered, in order (repeats of the same one once)."""
+        self.watchdog_trips = 0
+        self.running_after: int | None = None
+        """SYNC periods from the first cycle to the first ``running``."""
         self.estop = False
         self.estop_active = False
         self.estop_reason = ""
@@ -346,11 +380,13 @@ class Gateway:
     # --- the cycle ---
 
     def step(self, now: float, setpoints: Mapping[str, tuple[int, float, float | None, float]],
-             frames: Iterable[can.Message] = (), cycles: int = 1) -> list[can.Message]:
+             frames: Iterable[can.Message] = (), cycles: int = 1,
+             stamps: Mapping[str, int] | None = None) -> list[can.Message]:
         """One cycle at time ``now`` [s] (the master's clock); ``setpoints[axis] = (mailbox count, t, value or None,
         rate)``; ``frames`` received since the last cycle; ``cycles`` periods since the previous step (more than 1
-        after skipped deadlines). Returns the frames to send, in order (the last is the SYNC number
-        ``master.sync_count``)."""
+        after skipped deadlines); ``stamps[axis]``: the newest setpoint's ``input_stamp_ns``. Returns the frames to
+        send, in order (the last is the SYNC number ``master.sync_count``). ``effects`` then lists the axes whose
+        target carries a driver input for the first time, with that input's stamp (the driver → CAN latency)."""
         self.cycles += 1
         self._take_inputs()
         m = self.master
@@ -371,20 +407,31 @@ class Gateway:
         if self.mode == "homing":
             self._homing_check()
         commands: dict[str, tuple[int, float]] = {}
+        self.effects.clear()
         for a in self.axes.values():
             count, t, value, rate = setpoints.get(a.name, (-1, 0.0, None, 0.0))
-            a.inp.push(count, t, value, rate, now)
+            a.inp.push(count, t, value, rate, now, stamps.get(a.name, 0) if stamps is not None else 0)
             sp = a.inp.play(now, cycles)
             commands[a.name] = self._axis(a, sp, dt, now)
+            if sp is not None and self.mode == "running":
+                e = a.inp.effect_stamp()
+                if e > a.effect_stamp:
+                    a.effect_stamp = e
+                    self.effects.append((a.name, e))
         self.taus[m.sync_count + 1 & 255] = self._clock()
         if self.mode == "running" and any(a.env.mode == "neutral" for a in self._csp() if not a.armed):
             self.mode = "neutral"
+            self.watchdog_trips += 1
             self.note = "watchdog: setpoint stale or non-finite"
             self.log("watchdog tripped: return to neutral, then hold")
         if self.mode == "neutral" and all(a.env.mode == "hold" for a in self._csp()):
             self.mode = "hold"
         if self.mode == "fault":
             self._fault_progress()
+        mp = self.mode_periods
+        mp[self.mode] = mp.get(self.mode, 0) + cycles
+        if self.running_after is None and self.mode == "running":
+            self.running_after = sum(mp.values())
         return m.cycle(commands)
 
     def _csp(self) -> list[Axis]:
@@ -413,7 +460,7 @@ class Gateway:
         ctl = a.link.control
         fb = a.link.feedback()
         mode = self.mode
-        healthy = not a.fault
+        healthy = not a.fault or self._silent(a)
         if mode == "quick_stop":
             ctl.set_goal("quick_stop")
         elif mode in ("homing", "running", "neutral", "hold"):
@@ -489,10 +536,16 @@ class Gateway:
             a.armed = True
         self.log("homing done: every axis at neutral; running")
 
+    def _silent(self, a: Axis) -> bool:
+        """The axis's only fault is a lost heartbeat: it may be alive but silent (a stalled process, lost
+        frames), so it is led to neutral like a healthy one; a dead drive hears nothing of it."""
+        return a.link.fault.startswith("heartbeat lost") and not a.link.control.fault
+
     def _fault_progress(self) -> None:
-        """Fault mode: disable each healthy axis once it is at neutral (CSP) or its torque is 0 (wheel)."""
+        """Fault mode: disable each healthy (or only silent) axis once it is at neutral (CSP) or its torque is 0
+        (wheel)."""
         for a in self.axes.values():
-            if a.fault:
+            if a.fault and not self._silent(a):
                 continue
             ctl = a.link.control
             if ctl.goal == "disabled":
@@ -508,6 +561,9 @@ class Gateway:
             self.log(f"fault: {text}")
         self.mode = "fault"
         self.fault = text
+        if not self.faults_seen or self.faults_seen[-1] != text:
+            self.faults_seen.append(text)
+            del self.faults_seen[:-20]
         for a in self.axes.values():
             if not a.fault:
                 a.link.control.set_goal("enabled")   # stays as it is until at neutral (see _fault_progress)
@@ -594,21 +650,31 @@ class Gateway:
         c = rail.fb_cycle if rail is not None else -1
         return float(self.taus[c & 255]) if c >= 0 else self._clock()
 
+    def axis_state(self, name: str) -> AxisState | None:
+        """One axis as ``drives/state`` reports it (None: no such axis)."""
+        a = self.axes.get(name)
+        if a is None:
+            return None
+        fb = a.link.feedback()
+        est = a.est
+        return AxisState(
+            name=a.name, node_id=a.link.node_id,
+            position=est.position if est is not None else 0.0,
+            velocity=est.velocity if est is not None else 0.0,
+            acceleration=est.acceleration if est is not None else 0.0,
+            torque=fb.torque if fb is not None else 0.0,
+            raw_position=fb.position if fb is not None else 0.0,
+            raw_velocity=fb.velocity if fb is not None else 0.0,
+            state=state_name(a.link.control.state) if a.link.configured else "offline",
+            fault=a.fault)
+
+    def feedback_lag(self, name: str) -> int:
+        """SYNC cycles since the axis's newest feedback (-1: none yet or no such axis)."""
+        a = self.axes.get(name)
+        return self.master.sync_count - a.fb_cycle if a is not None and a.fb_cycle >= 0 else -1
+
     def drives_state(self, t: float, missed: int, stamp_ns: int = 0) -> DrivesState:
-        axes = []
-        for a in self.axes.values():
-            fb = a.link.feedback()
-            est = a.est
-            axes.append(AxisState(
-                name=a.name, node_id=a.link.node_id,
-                position=est.position if est is not None else 0.0,
-                velocity=est.velocity if est is not None else 0.0,
-                acceleration=est.acceleration if est is not None else 0.0,
-                torque=fb.torque if fb is not None else 0.0,
-                raw_position=fb.position if fb is not None else 0.0,
-                raw_velocity=fb.velocity if fb is not None else 0.0,
-                state=state_name(a.link.control.state) if a.link.configured else "offline",
-                fault=a.fault))
+        axes = [s for s in (self.axis_state(n) for n in self.axes) if s is not None]
         rail = self.axes.get("rail")
         sync = rail.fb_cycle if rail is not None and rail.fb_cycle >= 0 else self.master.sync_count
         return DrivesState(t=t, stamp_ns=stamp_ns, axes=axes, mode=self.mode, fault=self.fault,
@@ -620,13 +686,19 @@ class Gateway:
             "mode": self.mode, "fault": self.fault, "estop": self.estop, "estop_active": self.estop_active,
             "command_seq": self.command_seq, "last_command": self.last_command, "note": self.note,
             "sync_count": self.master.sync_count,
+            "faults_seen": " | ".join(self.faults_seen), "watchdog_trips": self.watchdog_trips,
+            "running_after_s": round(self.running_after * self.opts.dt, 3) if self.running_after is not None else -1.0,
         }
+        for mode, periods in self.mode_periods.items():
+            out[f"mode_s_{mode}"] = round(periods * self.opts.dt, 3)
         emcy = malformed = 0
         for a in self.axes.values():
             n = a.name
             out[f"{n}_state"] = state_name(a.link.control.state) if a.link.configured else "offline"
             out[f"{n}_fault"] = a.fault
             out[f"{n}_feedback_lag"] = self.master.sync_count - a.fb_cycle if a.fb_cycle >= 0 else -1
+            if a.est is not None:
+                out[f"{n}_position"] = round(a.est.position, 6)
             out[f"{n}_kalman_rejected"] = int(getattr(a.kf, "rejected", 0)) if a.kf is not None else 0
             if a.lim is not None:
                 out[f"{n}_envelope"] = a.env.mode

@@ -3,11 +3,14 @@
 One :class:`~services.common.loop.RateLoop` at ``--sync-hz`` (absolute deadlines; skipped deadlines are the
 ``missed_syncs``). Each cycle: drain the bus (python-can's ``recv``), take the newest setpoint of each axis from
 its mailbox, :meth:`Gateway.step`, send the frames it returns; every ``state_every``-th cycle ``drives/state``,
-with ``--cabin-input`` every ``cabin_every``-th cycle ``driver/input``.
+with ``--cabin-input`` every ``cabin_every``-th cycle ``driver/input``. With ``--haptics`` the wheel's torque comes
+from the haptic wheel loop stepped in this loop (newest ``vehicle/state`` + the wheel's feedback), not from
+``haptics/torque``, which is then published beside ``drives/state``.
 
-``drives/state`` is published every ``--state-rate`` (default 250 Hz, every 4th SYNC), not at 1 kHz: building and
-putting one costs ~30 µs in the gateway (and as much again in every subscriber); 250 Hz is ample for evaluating
-the perceived cues. ``--state-rate 1000`` gives every SYNC.
+``drives/state`` is published every ``--state-rate`` (default 250 Hz, every 2nd SYNC at the default 500 Hz).
+Status: the gateway's figures, the cycle time, the bus load, and the driver → CAN latency per axis
+(``driver_to_can_<axis>_ms_p50/p99/max``: from a ``driver/input``'s stamp, carried hop by hop in
+``input_stamp_ns``, to the send of the first SYNC cycle whose target carries it).
 
 ``drives/state`` time stamps: ``sync_count`` is the number of the SYNC whose feedback the state reports (the rail's
 newest TPDO: the drives' own time, one period per SYNC); ``t`` is the simulation time of the rail setpoint the
@@ -41,9 +44,11 @@ from services.common.messages import (
     HapticsTorque,
     PlatformSetpoint,
     SeatSetpoint,
+    VehicleState,
 )
 from services.drives.bus import DriveBus
 from services.gateway_can.gateway import Gateway
+from services.haptics.wheel_loop import WheelLoop
 
 
 def _platform_value(m: PlatformSetpoint | None) -> tuple[float, float | None, float]:
@@ -58,6 +63,35 @@ def _torque_value(m: HapticsTorque | None) -> tuple[float, float | None, float]:
     return (m.t, m.torque, 0.0) if m is not None else (0.0, None, 0.0)
 
 
+class EffectLatency:
+    """Driver → CAN latency per axis: from a ``driver/input``'s publish stamp to the SYNC cycle whose target first
+    carries its effect (``Gateway.effects``), in the last 4096 samples of each axis."""
+
+    def __init__(self, size: int = 4096) -> None:
+        self.size = size
+        self.ns: dict[str, np.ndarray] = {}
+        self.n: dict[str, int] = {}
+
+    def add(self, axis: str, ns: int) -> None:
+        buf = self.ns.get(axis)
+        if buf is None:
+            buf = self.ns[axis] = np.zeros(self.size, dtype=np.int64)
+            self.n[axis] = 0
+        buf[self.n[axis] % self.size] = ns
+        self.n[axis] += 1
+
+    def figures(self) -> dict[str, float | int]:
+        out: dict[str, float | int] = {}
+        for axis, buf in self.ns.items():
+            n = min(self.n[axis], self.size)
+            ms = buf[:n] / 1e6
+            out[f"driver_to_can_{axis}_ms_p50"] = round(float(np.percentile(ms, 50)), 3)
+            out[f"driver_to_can_{axis}_ms_p99"] = round(float(np.percentile(ms, 99)), 3)
+            out[f"driver_to_can_{axis}_ms_max"] = round(float(ms.max()), 3)
+            out[f"driver_to_can_{axis}_samples"] = self.n[axis]
+        return out
+
+
 def set_realtime(priority: int) -> str:
     """SCHED_FIFO at ``priority`` for the calling thread (Linux); returns '' or why it was not possible."""
     if priority <= 0:
@@ -70,24 +104,33 @@ def set_realtime(priority: int) -> str:
 
 
 def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder: Any = None,
-             stop: threading.Event | None = None, realtime: int = 0, drives: DriveBus | None = None) -> int:
+             stop: threading.Event | None = None, realtime: int = 0, drives: DriveBus | None = None,
+             wheel: WheelLoop | None = None, vehicle_stale_s: float = 0.1) -> int:
     """Loop at the SYNC rate until ``node.stop_event`` (or ``stop``); ``bitrate`` for the bus-load figure;
     ``realtime`` > 0: the loop thread at that SCHED_FIFO priority (after the other threads have started, so
     they keep the normal policy). ``drives``: emulated drives in this process, on the other end of the master's
     bus (a :class:`~services.common.canbus.LockstepBus` pair): they handle each cycle's frames right after they
-    are sent, and answer before the next cycle, as on a real bus."""
+    are sent, and answer before the next cycle, as on a real bus. ``wheel``: the haptic wheel loop in this
+    loop (services.haptics.wheel_loop) instead of ``haptics/torque`` from the haptics service; its torque is then
+    published on ``haptics/torque`` with ``drives/state``."""
     o = gw.opts
     stop_ev = stop or node.stop_event
     keys = node.keys
     boxes: dict[str, tuple[Mailbox[Any], Callable[[Any], tuple[float, float | None, float]]]] = {
         "rail": (node.latest(keys.platform_setpoint, PlatformSetpoint), _platform_value),
         "seat": (node.latest(keys.seat_setpoint, SeatSetpoint), _seat_value),
-        "wheel": (node.latest(keys.haptics_torque, HapticsTorque), _torque_value),
     }
+    if wheel is None:
+        boxes["wheel"] = (node.latest(keys.haptics_torque, HapticsTorque), _torque_value)
+        vehicle = tpub = None
+    else:
+        vehicle = node.latest(keys.vehicle_state, VehicleState)
+        tpub = node.publisher(keys.haptics_torque, HapticsTorque, nominal_hz=o.sync_hz / o.state_every)
     node.subscriber(keys.estop, EStop, gw.put)
     node.subscriber(keys.gateway_command, GatewayCommand, gw.put)
-    pub = node.publisher(keys.drives_state, DrivesState)
-    dpub = node.publisher(keys.driver_input, DriverInput) if cabin_decoder is not None else None
+    pub = node.publisher(keys.drives_state, DrivesState, nominal_hz=o.sync_hz / o.state_every)
+    dpub = (node.publisher(keys.driver_input, DriverInput, nominal_hz=o.sync_hz / o.cabin_every)
+            if cabin_decoder is not None else None)
     gw.log = node.log.info
     loop = node.loop = RateLoop(o.sync_hz, catch_up=o.catch_up)
     body_ns = np.zeros(10_000, dtype=np.int64)
@@ -99,6 +142,8 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
     t_start = time.monotonic()
     bus_mark: list[float] = [t_start, 0, 0]
     rates = {"frames_per_s": 0.0, "bus_load": 0.0}
+    stamps: dict[str, int] = {}
+    latency = EffectLatency()
 
     def figures() -> dict[str, float | int | str | bool]:
         out = gw.figures()
@@ -115,10 +160,13 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             rates["frames_per_s"] = (frames - bus_mark[1]) / span
             rates["bus_load"] = (bits - bus_mark[2]) / span / bitrate
             bus_mark[:] = [now, frames, bits]
+        out.update(latency.figures())
         out["frames_per_s"] = round(rates["frames_per_s"], 1)
         out["bus_load"] = round(rates["bus_load"], 4)
         if drives is not None:
             out.update({f"drives_{k}": v for k, v in drives.status().items()})
+        if wheel is not None:
+            out.update({f"haptics_{k}": v for k, v in wheel.runner.figures().items()})
         if cabin_decoder is not None:
             out["cabin_frames"] = cabin_decoder.frames
             out["cabin_malformed"] = cabin_decoder.malformed
@@ -144,18 +192,27 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
         now = time.monotonic()
         sps: dict[str, tuple[int, float, float | None, float]] = {}
         for name, (box, get) in boxes.items():
-            t, value, rate = get(box.get())
+            msg = box.get()
+            t, value, rate = get(msg)
             sps[name] = (box.count, t, value, rate)
+            stamps[name] = msg.input_stamp_ns if msg is not None else 0
+        if wheel is not None and vehicle is not None:
+            sps["wheel"] = wheel.cycle(gw, vehicle.get(), vehicle.age_s() <= vehicle_stale_s, gw.state_time())
+            stamps["wheel"] = wheel.last.input_stamp_ns if wheel.last is not None else 0
         # the setpoint clock advances by the deadlines elapsed (more than one after skipped ones), so it stays on
         # the publisher's clock; tried: one period per SYNC — the lag of skipped deadlines (~50/s on a loaded
         # 2-CPU machine) outran the slow correction and forced re-seeds, 25–40 mm glitches
         frames, errors = drain(bus)
         m.malformed_rx += errors
-        for f in gw.step(now, sps, frames, k - k_prev if k_prev >= 0 else 1):
+        for f in gw.step(now, sps, frames, k - k_prev if k_prev >= 0 else 1, stamps):
             try:
                 bus.send(f)
             except (can.CanError, OSError):
                 send_errors[0] += 1     # counted (status: send_errors); the drives' heartbeat consumer notices
+        if gw.effects:
+            sent_ns = time.time_ns()
+            for name, stamp in gw.effects:
+                latency.add(name, sent_ns - stamp)
         if drives is not None:
             drives.tick(now)
             drives.pump()
@@ -166,6 +223,8 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             c = rail.fb_cycle
             stamp = int(wall[c & 255]) if 0 <= sync - c < 256 and c >= 0 else time.time_ns()
             pub.put(gw.drives_state(gw.state_time(), loop.overruns, stamp))
+            if tpub is not None and wheel is not None and wheel.last is not None:
+                tpub.put(wheel.last)
         if dpub is not None and k % o.cabin_every == 0:
             cabin_decoder.tick(now)
             if cabin_decoder.frames:

@@ -28,7 +28,7 @@ def run_node(node: Node, runner: HapticsRunner, rate_hz: float = 1000.0, stale_s
     """Loop until ``node.stop_event``: newest feedback → controller → haptics/torque, every tick."""
     drives = node.latest(node.keys.drives_state, DrivesState)
     vehicle = node.latest(node.keys.vehicle_state, VehicleState)
-    pub = node.publisher(node.keys.haptics_torque, HapticsTorque)
+    pub = node.publisher(node.keys.haptics_torque, HapticsTorque, nominal_hz=rate_hz)
     loop = node.loop = RateLoop(rate_hz)
     node.status_extra = runner.figures
     node.ready()
@@ -47,6 +47,8 @@ def run_node(node: Node, runner: HapticsRunner, rate_hz: float = 1000.0, stale_s
                 node.log.warning("%s: torque ramps to 0", runner.reason)
             else:
                 node.log.info("wheel feedback fresh: rendering the linkage")
+        if vs is not None:
+            msg.input_stamp_ns = vs.input_stamp_ns
         pub.put(msg)
     return 0
 

@@ -36,7 +36,7 @@ SERVICES: tuple[ServiceSpec, ...] = (
     ServiceSpec("drives", "services.drives", "minisim-drives", "CiA 402 drive emulator"),
     ServiceSpec("gateway_can", "services.gateway_can", "minisim-gateway-can", "CANopen master + safety envelope"),
     ServiceSpec("traffic", "services.traffic", "minisim-traffic", "SUMO traffic world"),
-    ServiceSpec("vehicle", "services.vehicle", "minisim-vehicle", "vehicle dynamics, 1 kHz master clock"),
+    ServiceSpec("vehicle", "services.vehicle", "minisim-vehicle", "vehicle dynamics, 1 kHz steps, the master clock"),
     ServiceSpec("driver", "services.driver", "minisim-driver", "automatic driver model"),
     ServiceSpec("cueing", "services.cueing", "minisim-cueing", "motion cueing (rail)"),
     ServiceSpec("seat", "services.seat", "minisim-seat", "seat tilt cueing"),

@@ -25,7 +25,7 @@ import numpy as np
 
 from services.common import messages
 from services.common.cli import Parser, UsageError, parse, run_cli
-from services.common.keys import WORLD_TRAFFIC
+from services.common.keys import WORLD_TRAFFIC, CabinKeys
 from services.common.record import read_messages
 
 # Message type → (field, label with unit, scale) of the curves worth plotting (units at the edge: km/h, deg).
@@ -116,6 +116,126 @@ def _plot_series(ch: ChannelSummary, path: Path) -> bool:
     return True
 
 
+@dataclass
+class Tracking:
+    """The rail's Kalman-filtered position (``drives/state``) against the cueing setpoint at the same ``t``, over
+    the samples where the gateway was ``running``."""
+
+    t: np.ndarray
+    position: np.ndarray
+    setpoint: np.ndarray
+    rms_m: float
+    max_abs_m: float
+
+    def figures(self) -> dict[str, float | int]:
+        return {"rail_tracking_rms_m": round(self.rms_m, 6), "rail_max_abs_m": round(self.max_abs_m, 6),
+                "rail_tracking_samples": int(self.t.size)}
+
+
+def rail_tracking(recording: Path, cabin: str) -> Tracking | None:
+    """None when the recording has no running rail samples with a setpoint around them."""
+    keys = CabinKeys(cabin)
+    sp_key, ds_key = keys.platform_setpoint, keys.drives_state
+    sp_t: list[float] = []
+    sp_x: list[float] = []
+    ds_t: list[float] = []
+    ds_x: list[float] = []
+    sp_dec = messages.decoder(messages.PlatformSetpoint)
+    ds_dec = messages.decoder(messages.DrivesState)
+    for m in read_messages(recording, topics=(sp_key, ds_key)):
+        try:
+            if m.topic == sp_key:
+                p = sp_dec.decode(m.data)
+                sp_t.append(p.t)
+                sp_x.append(p.position)
+            else:
+                d = ds_dec.decode(m.data)
+                if d.mode == "running":
+                    rail = next((a for a in d.axes if a.name == "rail"), None)
+                    if rail is not None:
+                        ds_t.append(d.t)
+                        ds_x.append(rail.position)
+        except Exception:       # a malformed payload is the recorder's business: skip it here
+            continue
+    if len(sp_t) < 2 or not ds_t:
+        return None
+    st, sx = np.asarray(sp_t), np.asarray(sp_x)
+    order = np.argsort(st, kind="stable")
+    st, sx = st[order], sx[order]
+    t, x = np.asarray(ds_t), np.asarray(ds_x)
+    inside = (t >= st[0]) & (t <= st[-1])
+    if not inside.any():
+        return None
+    t, x = t[inside], x[inside]
+    ref = np.interp(t, st, sx)
+    err = x - ref
+    return Tracking(t=t, position=x, setpoint=ref, rms_m=float(np.sqrt(np.mean(err**2))),
+                    max_abs_m=float(np.max(np.abs(x))))
+
+
+def _plot_tracking(tr: Tracking, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 4.5), sharex=True)
+    a1.plot(tr.t, tr.setpoint * 1e3, label="cueing setpoint", lw=1)
+    a1.plot(tr.t, tr.position * 1e3, label="platform (Kalman)", lw=1)
+    a1.set_ylabel("rail [mm]")
+    a1.legend(loc="upper right")
+    a2.plot(tr.t, (tr.position - tr.setpoint) * 1e3, lw=0.8, color="C3")
+    a2.set_ylabel("error [mm]")
+    a2.set_xlabel("simulation time [s]")
+    a1.set_title(f"rail tracking: RMS {tr.rms_m * 1e3:.2f} mm over {tr.t.size} samples while running")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _verdict_section(up_doc: dict[str, Any]) -> list[str]:
+    v = up_doc.get("verdict") or {}
+    ok = bool(up_doc.get("ok"))
+    head = ("<p><b>The drive worked</b>: every service ran to the end and the drive chain ran.</p>" if ok else
+            "<p><b class=bad>The drive did not work.</b></p>")
+    parts = [head]
+    reasons = up_doc.get("reasons") or []
+    if reasons:
+        parts.append("<ul>" + "".join(f"<li class=bad>{html.escape(str(r))}</li>" for r in reasons) + "</ul>")
+    dc = v.get("drive_chain")
+    if isinstance(dc, dict) and dc.get("answered"):
+        modes = ", ".join(f"{m} {s:g} s" for m, s in dc.get("seconds_in_mode", {}).items())
+        track = dc.get("rail_tracking_rms_m")
+        parts.append(
+            "<h2>Drive chain</h2><table>"
+            f"<tr><td>gateway mode at the end</td><td>{html.escape(str(dc.get('mode')))}</td></tr>"
+            f"<tr><td>running after [s]</td><td>{_fmt(dc.get('running_after_s'))}</td></tr>"
+            f"<tr><td>seconds in each mode</td><td>{html.escape(modes)}</td></tr>"
+            f"<tr><td>faults</td><td>{html.escape('; '.join(dc.get('faults', [])) or 'none')}</td></tr>"
+            f"<tr><td>watchdog trips</td><td>{dc.get('watchdog_trips')}</td></tr>"
+            f"<tr><td>lost / late SYNCs</td><td>{dc.get('missed_syncs')} / {dc.get('late_syncs')}</td></tr>"
+            f"<tr><td>rail tracking RMS [mm]</td><td>{_fmt(track * 1e3 if track is not None else None)}</td></tr>"
+            "</table>")
+    elif isinstance(dc, str):
+        parts.append(f"<p>Drive chain: {html.escape(dc)}.</p>")
+    cpu = v.get("cpu_percent") or {}
+    if cpu:
+        parts.append(f"<h2>CPU over the drive</h2><p>Total {_fmt(v.get('cpu_percent_total'), 1)} % of one core "
+                     "(every process <code>minisim up</code> started, and itself).</p><table><tr><th>process</th>"
+                     "<th>CPU [% of a core]</th></tr>"
+                     + "".join(f"<tr><td>{html.escape(n)}</td><td>{c:.1f}</td></tr>"
+                               for n, c in sorted(cpu.items(), key=lambda kv: -kv[1])) + "</table>")
+    keys = [k for k in v.get("keys", []) if k.get("nominal_hz")]
+    if keys:
+        parts.append("<h2>Rates over the drive</h2><table><tr><th>key</th><th>service</th><th>rate [Hz]</th>"
+                     "<th>nominal [Hz]</th><th>within 10 %</th></tr>"
+                     + "".join(f"<tr{'' if k.get('within_10pct') else ' class=bad'}><td>{html.escape(k['key'])}</td>"
+                               f"<td>{html.escape(k['service'])}</td><td>{k['rate_hz']:.1f}</td>"
+                               f"<td>{k['nominal_hz']:g}</td><td>{'yes' if k.get('within_10pct') else 'no'}</td></tr>"
+                               for k in keys) + "</table>")
+    return parts
+
+
 def _fmt(v: float | None, nd: int = 2) -> str:
     return "–" if v is None else f"{v:.{nd}f}"
 
@@ -128,10 +248,9 @@ def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] |
              "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}td:first-child,th:first-child"
              "{text-align:left}.bad{color:#b00}</style></head><body><h1>minisim run report</h1>"]
     if up_doc is not None:
-        ok = up_doc.get("ok")
+        parts.extend(_verdict_section(up_doc))
         parts.append(f"<p>Cabin <b>{html.escape(str(up_doc.get('cabin')))}</b>, "
-                     f"{up_doc.get('duration_s', 0):.1f} s, "
-                     f"{'<b>all services ran and stopped cleanly</b>' if ok else '<b class=bad>failed</b>'}.</p>")
+                     f"{up_doc.get('duration_s', 0):.1f} s.</p>")
         if up_doc.get("missing"):
             parts.append("<p>Not yet implemented (not started): "
                          + html.escape(", ".join(up_doc["missing"])) + "</p>")
@@ -160,11 +279,16 @@ def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] |
             png = out_dir / f"channel_{i:02d}.png"
             if _plot_series(c, png):
                 parts.append(f"<h3>{html.escape(c.topic)}</h3><img src='{png.name}' alt='{html.escape(c.topic)}'>")
+        tr = rail_tracking(recording, str((up_doc or {}).get("cabin") or "cab0"))
+        if tr is not None:
+            _plot_tracking(tr, out_dir / "rail_tracking.png")
+            parts.append("<h2>Platform</h2><img src='rail_tracking.png' alt='rail tracking'>")
         if any(c.topic == WORLD_TRAFFIC for c in chans):
             parts.extend(_headway_section(recording, out_dir, str((up_doc or {}).get("cabin") or "cab0")))
         if not chans:
             parts.append("<p>No messages were recorded.</p>")
-    if up_doc is not None and any(sv.get("name") == "haptics" for sv in up_doc.get("services", [])):
+    if up_doc is not None and any(sv.get("name") == "haptics" or "--haptics" in sv.get("argv", [])
+                                  for sv in up_doc.get("services", [])):
         parts.extend(_wheel_section(out_dir))
     parts.append("</body></html>")
     path = out_dir / "report.html"

@@ -64,10 +64,10 @@ def collect(session: object, cabin: str, timeout: float) -> tuple[list[str], lis
     return alive, sorted(statuses.values(), key=lambda s: s.service), errors
 
 
-def status_table(alive: list[str], statuses: list[Status], title: str) -> Table:
+def status_table(alive: list[str], statuses: list[Status], title: str, caption: str | None = None) -> Table:
     by_name = {s.service: s for s in statuses}
     names = sorted({n for a in alive if (p := service_of_alive_key(a)) for n in [p[1]]} | set(by_name))
-    table = Table(title=title)
+    table = Table(title=title, caption=caption)
     for col in ("service", "alive", "pid", "up s", "loop Hz", "jitter p99 µs", "overruns",
                 "published", "received", "dropped", "last error"):
         table.add_column(col)

@@ -15,6 +15,7 @@ otherwise 1 and the failing services are named. ``<out>/up.json`` records what h
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import signal
 import subprocess
@@ -44,8 +45,9 @@ from services.common.cli import (
 from services.common.keys import CabinKeys, check_chunk, service_of_alive_key
 from services.common.messages import Status
 from services.launcher.registry import RECORDER, SERVICES, ServiceSpec
-from services.launcher.report import write_report
+from services.launcher.report import rail_tracking, write_report
 from services.launcher.status import collect, status_table
+from services.launcher.verdict import Drive, cpu_seconds, judge
 
 DEFAULT_DURATION_S = 70.0  # the platoon scenario: its lead stops at 59 s
 
@@ -88,8 +90,13 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--drives", choices=("in-gateway", "process"), default="in-gateway",
                    help="where the emulated drives run: in the gateway's process on an in-process bus (in-gateway, "
                         "default: one machine without drives), or as minisim-drives over udp_multicast (process)")
+    p.add_argument("--haptics", choices=("in-gateway", "process"), default="in-gateway",
+                   help="where the haptic wheel loop closes: in the gateway's SYNC loop beside the CAN master "
+                        "(in-gateway, default), or in minisim-haptics over Zenoh (process)")
     p.add_argument("--alive-timeout", type=float, default=20.0, metavar="S",
                    help="each service must be alive within S seconds of its start (20)")
+    p.add_argument("--ready-timeout", type=float, default=15.0, metavar="S",
+                   help="wait up to S seconds for the gateway's running before starting the driver (15)")
     p.add_argument("--stop-timeout", type=float, default=10.0, metavar="S",
                    help="after SIGTERM, wait S seconds before SIGKILL (10)")
     p.add_argument("--router-listen", metavar="ENDPOINT", default=DEFAULT_ROUTER_ENDPOINT,
@@ -144,6 +151,10 @@ class Supervisor:
         self.session: zenoh.Session | None = None
         self.last_status: list[Status] = []
         self.report_path: Path | None = None
+        self.first_status: dict[str, Status] | None = None
+        self.cpu_first: dict[str, float] = {}
+        self.cpu_last: dict[str, float] = {}
+        self.drive_marks: tuple[float, float] | None = None
 
     # set-up
 
@@ -168,7 +179,12 @@ class Supervisor:
                 if spec.name == "drives":
                     continue            # emulated inside the gateway's process (--emulate-drives)
                 if spec.name == "gateway_can":
-                    extra = ["--emulate-drives"]
+                    extra.append("--emulate-drives")
+            if self.args.haptics == "in-gateway":
+                if spec.name == "haptics":
+                    continue            # the wheel loop closes in the gateway's SYNC loop (--haptics)
+                if spec.name == "gateway_can":
+                    extra.append("--haptics")
             argv = [sys.executable, "-m", spec.module, *extra, *bus]
             self.children.append(Child(spec.name, argv, logs / f"{spec.name}.log"))
         if not self.args.no_record and (only is None or RECORDER.name in only) and RECORDER.name not in skip:
@@ -204,10 +220,18 @@ class Supervisor:
         self._alive_sub = self.session.liveliness().declare_subscriber(self.keys.all_alive, self._on_alive,
                                                                        history=True)
 
-    def start_children(self) -> None:
+    def held(self) -> list[Child]:
+        """Children started only once the cabin is ready: the driver waits for the gateway's ``running`` (a car
+        that drives off while the platform is still homing would give the cueing a head start the platform then
+        catches up with at the envelope's limits: a false cue of ~90 mm at the start, measured)."""
+        if not any(c.name == "gateway_can" for c in self.children):
+            return []
+        return [c for c in self.children if c.name == "driver"]
+
+    def start_children(self, subset: list[Child] | None = None) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "logs").mkdir(exist_ok=True)
-        for child in self.children:
+        for child in subset if subset is not None else self.children:
             child.log_fh = child.log_path.open("wb")
             try:
                 child.proc = subprocess.Popen(child.argv, stdout=child.log_fh, stderr=subprocess.STDOUT,
@@ -220,9 +244,30 @@ class Supervisor:
             if not self.live_ui:
                 self.say(f"started {child.name} (pid {child.proc.pid})")
 
-    def wait_alive(self) -> None:
-        pending = {c.name: c for c in self.children}
-        deadline_of = {c.name: c.started_mono + self.args.alive_timeout for c in self.children}
+    def wait_cabin_ready(self) -> None:
+        """Wait until the gateway reports ``running`` (or a fault, or ``--ready-timeout``): the drive starts then."""
+        if self.session is None:
+            return
+        t0 = time.monotonic()
+        deadline = t0 + self.args.ready_timeout
+        mode = "?"
+        while time.monotonic() < deadline and not self.stop.is_set():
+            self.check_exits(starting=True)
+            _, statuses, _ = collect(self.session, self.opts.cabin, 0.3)
+            gw = next((s for s in statuses if s.service == "gateway_can"), None)
+            if gw is not None:
+                self.last_status = statuses
+                mode = str(gw.extra.get("mode", "?"))
+                if mode in ("running", "fault"):
+                    break
+            self.stop.wait(0.1)
+        self.say(f"cabin {'ready' if mode == 'running' else 'not ready'}: gateway {mode} after "
+                 f"{time.monotonic() - t0:.1f} s; the drive starts")
+
+    def wait_alive(self, subset: list[Child] | None = None) -> None:
+        children = subset if subset is not None else [c for c in self.children if c.proc is not None]
+        pending = {c.name: c for c in children}
+        deadline_of = {c.name: c.started_mono + self.args.alive_timeout for c in children}
         while pending:
             with self.alive_changed:
                 for name in list(pending):
@@ -256,6 +301,34 @@ class Supervisor:
                 raise _Failed(f"{c.name} exited with status {rc} {when} (log: {c.log_path})")
 
     # running
+
+    def _cpu(self) -> dict[str, float]:
+        out = {}
+        for c in self.children:
+            v = cpu_seconds(c.proc.pid) if c.proc is not None and c.exit_code is None else None
+            if v is not None:
+                out[c.name] = v
+        t = os.times()
+        out["up"] = t.user + t.system
+        return out
+
+    def baseline(self) -> None:
+        """The drive starts now: the services' first status replies and CPU times (the verdict's baseline)."""
+        if self.session is None:
+            return
+        _, statuses, _ = collect(self.session, self.opts.cabin, 1.0)
+        self.first_status = {s.service: s for s in statuses}
+        self.last_status = statuses
+        self.cpu_first = self._cpu()
+        self._t_first = time.monotonic()
+
+    def end_of_drive(self) -> None:
+        """The drive ends now (before stopping): CPU times over the drive."""
+        if self.first_status is None:
+            return
+        now = self._cpu()
+        self.cpu_last = {n: now[n] - self.cpu_first[n] for n in now if n in self.cpu_first}
+        self.drive_marks = (self._t_first, time.monotonic())
 
     def run(self) -> None:
         duration = self.args.duration
@@ -292,12 +365,22 @@ class Supervisor:
             raise _Failed(f"lost liveliness while running: {', '.join(gone)}")
         if query and self.session is not None:
             _, statuses, _ = collect(self.session, self.opts.cabin, 0.5)
-            self.last_status = statuses
+            if statuses:
+                self.last_status = statuses
 
     def _table(self) -> Any:
         with self.alive_changed:
             alive = [self.keys.alive(n) for n in sorted(self.alive)]
-        return status_table(alive, self.last_status, f"minisim up — cabin {self.opts.cabin} — {self.out}")
+        caption = None
+        gw = next((s for s in self.last_status if s.service == "gateway_can"), None)
+        if gw is not None:
+            e = gw.extra
+            pos = e.get("rail_position")
+            caption = (f"gateway {e.get('mode', '?')}" + (f" ({e['fault']})" if e.get("fault") else "")
+                       + (f" · rail {float(pos) * 1e3:+.1f} mm" if isinstance(pos, (int, float)) else "")
+                       + f" · watchdog trips {e.get('watchdog_trips', 0)}")
+        return status_table(alive, self.last_status, f"minisim up — cabin {self.opts.cabin} — {self.out}",
+                            caption=caption)
 
     # stopping
 
@@ -349,8 +432,26 @@ class Supervisor:
 
     def report(self, started: float, interrupted: bool) -> Outcome:
         failures = [f"{c.name}: {c.failure}" for c in self.children if c.failure]
+        verdict: dict[str, Any]
+        if self.first_status is not None and self.drive_marks is not None:
+            t0, t1 = self.drive_marks
+            verdict = judge(Drive(first=self.first_status, last={s.service: s for s in self.last_status},
+                                  cpu_s=self.cpu_last, wall_s=t1 - t0,
+                                  started=frozenset(c.name for c in self.children)), failures)
+        else:
+            verdict = {"ok": False, "reasons": failures or ["the drive did not start"]}
+        dc = verdict.get("drive_chain")
+        if isinstance(dc, dict) and self.recording is not None and self.recording.exists():
+            try:
+                tr = rail_tracking(self.recording, self.opts.cabin)
+            except Exception as exc:   # an unreadable recording is said in the report, not here
+                tr = None
+                dc["rail_tracking_error"] = f"{type(exc).__name__}: {exc}"
+            if tr is not None:
+                dc.update(tr.figures())
         doc = {
-            "ok": not failures,
+            "ok": bool(verdict["ok"]),
+            "reasons": verdict["reasons"],
             "cabin": self.opts.cabin,
             "duration_s": round(time.monotonic() - started, 3),
             "interrupted": interrupted,
@@ -363,6 +464,7 @@ class Supervisor:
                 for c in self.children
             ],
             "failures": failures,
+            "verdict": verdict,
         }
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "up.json").write_text(json.dumps(doc, indent=2))
@@ -371,7 +473,8 @@ class Supervisor:
             self.report_path = write_report(recording, self.out, doc)
         except Exception as exc:  # a report that cannot be written is a failure of the run, said as such
             failures.append(f"report: could not be written: {type(exc).__name__}: {exc}")
-        return Outcome(ok=not failures, failures=failures)
+        reasons = list(verdict["reasons"]) + [f for f in failures if f not in verdict["reasons"]]
+        return Outcome(ok=bool(verdict["ok"]) and not failures, failures=reasons)
 
 
 class _Failed(Exception):
@@ -412,10 +515,17 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
         except Exception as exc:
             raise UsageError(f"cannot host the router on {args.router_listen}: {exc}") from None
         try:
-            sup.start_children()
+            held = sup.held()
+            sup.start_children([c for c in sup.children if c not in held])
             sup.wait_alive()
+            if held:
+                sup.wait_cabin_ready()
+                sup.start_children(held)
+                sup.wait_alive(held)
             sup.say(f"all {len(sup.children)} services alive: {', '.join(c.name for c in sup.children)}")
+            sup.baseline()
             sup.run()
+            sup.end_of_drive()
         except _Failed as exc:
             first_failure = str(exc)
             sup.say(f"[bold red]{prog}: {first_failure}[/]")
@@ -424,12 +534,12 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
             sup.close_bus()
         outcome = sup.report(started, sup.stop.is_set())
         if outcome.ok:
-            sup.say(f"all services stopped cleanly; run folder {sup.out}"
+            sup.say(f"the drive worked: every service ran to the end and the drive chain ran; run folder {sup.out}"
                     + (f", recording {sup.recording}" if sup.recording else "")
                     + f", report {sup.report_path}")
             return 0
         for f in outcome.failures:
-            sup.say(f"[red]failed: {f}[/]")
+            sup.say(f"[red]not ok: {f}[/]")
         print(f"{prog}: error: {first_failure or outcome.failures[0]}", file=sys.stderr)
         return 1
 

@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from services.common import rates
 from services.common.bus import Node
 from services.common.cli import Parser, add_bus_arguments, positive_float, run_service
 from services.common.params import ConfigError
@@ -31,8 +32,8 @@ def parser(prog: str = "minisim-seat") -> Parser:
                    help="condition of config/conditions.toml (W-On, L-On, S-On move the seat; default: full)")
     p.add_argument("--part", choices=PARTS, default="seat",
                    help="what the actuator tilts (the paper's manual switch): the whole seat or its back")
-    p.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ",
-                   help="seat cueing rate (1000, the vehicle's)")
+    p.add_argument("--rate", type=positive_float, default=rates.SEAT_HZ, metavar="HZ",
+                   help=f"seat cueing rate ({rates.SEAT_HZ:g}, vehicle/state's)")
     p.add_argument("--config", default=None, metavar="FILE.toml", help="seat configuration (default config/seat.toml)")
     add_bus_arguments(p)
     return p

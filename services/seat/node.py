@@ -25,7 +25,7 @@ def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5) -> int:
     wake = threading.Event()
     inbox = node.latest(node.keys.vehicle_state, VehicleState, wake=wake)
     rail = node.latest(node.keys.platform_setpoint, PlatformSetpoint)
-    pub = node.publisher(node.keys.seat_setpoint, SeatSetpoint)
+    pub = node.publisher(node.keys.seat_setpoint, SeatSetpoint, nominal_hz=1.0 / runner.dt)   # as cueing's
     node.status_extra = runner.figures
     node.ready()
     last_count = 0
@@ -38,6 +38,7 @@ def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5) -> int:
         a_p = sp_rail.acceleration if sp_rail is not None and rail.age_s() <= stale_s else 0.0
         sp = runner.feed(vs.t, vs.head_specific_force[0], a_p)
         if sp is not None:
+            sp.input_stamp_ns = vs.input_stamp_ns
             pub.put(sp)
     return 0
 

@@ -35,7 +35,7 @@ def run_node(node: Node, world: Any, cabins: list[str], scenario: str, rate_hz: 
     boxes = {c: node.latest(CabinKeys(c).vehicle_state, VehicleState) for c in cabins}
     held: dict[str, VehicleState | None] = dict.fromkeys(cabins)
     stale = dict.fromkeys(cabins, True)
-    pub = node.publisher(WORLD_TRAFFIC, WorldTraffic)
+    pub = node.publisher(WORLD_TRAFFIC, WorldTraffic, nominal_hz=rate_hz)
     loop = node.loop = RateLoop(rate_hz)
     timing = {"step_ms": 0.0, "max_step_ms": 0.0}
 

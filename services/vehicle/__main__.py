@@ -7,6 +7,7 @@ import math
 import sys
 from collections.abc import Sequence
 
+from services.common import rates
 from services.common.bus import Node, query_one
 from services.common.cli import Parser, UsageError, add_bus_arguments, run_service
 from services.common.keys import WORLD_ROAD
@@ -26,7 +27,8 @@ def _spawn(text: str) -> tuple[float, float, float]:
 
 
 def parser(prog: str = "minisim-vehicle") -> Parser:
-    p = Parser(prog=prog, description="Vehicle dynamics node: driver/input → vehicle/state at 1 kHz.")
+    p = Parser(prog=prog, description="Vehicle dynamics node: driver/input → vehicle/state "
+                                      "(integrates at 1 kHz, publishes at 250 Hz).")
     p.add_argument("--params", default=None, metavar="FILE.toml", help="vehicle parameters (config/vehicle.toml)")
     p.add_argument("--transmission", choices=("automatic", "manual"), default="automatic")
     p.add_argument("--spawn", type=_spawn, default=None, metavar="X,Y,YAW_DEG",
@@ -35,7 +37,11 @@ def parser(prog: str = "minisim-vehicle") -> Parser:
     p.add_argument("--road-timeout", type=float, default=3.0, metavar="S",
                    help="wait up to S s for the traffic service's road (3)")
     p.add_argument("--initial-speed", type=float, default=0.0, metavar="MPS")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="loop and integration rate (1000)")
+    p.add_argument("--rate", type=float, default=rates.VEHICLE_HZ, metavar="HZ",
+                   help=f"integration rate ({rates.VEHICLE_HZ:g})")
+    p.add_argument("--publish-rate", type=float, default=rates.VEHICLE_PUBLISH_HZ, metavar="HZ",
+                   help="loop and vehicle/state rate, a divisor of --rate: the loop integrates rate/publish-rate "
+                        f"steps per wake-up ({rates.VEHICLE_PUBLISH_HZ:g})")
     p.add_argument("--stale", type=float, default=0.1, metavar="S", help="driver input older than S s is stale")
     add_bus_arguments(p)
     return p
@@ -45,6 +51,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         if not (args.rate > 0 and args.initial_speed >= 0 and args.stale > 0):
             raise UsageError("--rate and --stale must be positive and --initial-speed >= 0")
+        every = args.rate / args.publish_rate if args.publish_rate > 0 else 0.0
+        if every < 1 or abs(every - round(every)) > 1e-9:
+            raise UsageError(f"--publish-rate must divide --rate ({args.rate:g} Hz), got {args.publish_rate:g}")
         runner = VehicleRunner(load_vehicle_params(args.params), dt=1.0 / args.rate,
                                automatic=args.transmission == "automatic")
         if args.spawn is not None:
@@ -58,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 x, y, yaw = 0.0, 0.0, 0.0
                 node.log.info("no traffic road answered within %.1f s: spawn at the origin", args.road_timeout)
         runner.reset(x, y, yaw, speed=args.initial_speed)
-        return run_node(node, runner, args.rate, args.stale)
+        return run_node(node, runner, args.publish_rate, args.stale, steps_per_tick=round(every))
 
     return run_service("minisim-vehicle", "vehicle", parser(), argv, body)
 

@@ -1,9 +1,9 @@
-"""The vehicle node: the cabin's master clock. A 1 kHz loop steps the model with the newest driver input and
-publishes ``vehicle/state``.
+"""The vehicle node: the cabin's master clock. A loop at the publication rate (250 Hz) integrates the model
+``steps_per_tick`` times (1 ms steps) with the newest driver input and publishes ``vehicle/state``.
 
-* Simulated time is the loop's tick index × dt, so it stays locked to the wall clock; ticks the loop had to skip
-  (overruns, see services.common.loop) are stepped with the same input before the next publication, up to
-  ``MAX_CATCH_UP`` steps.
+* Simulated time is the loop's tick index × steps_per_tick × dt, so it stays locked to the wall clock; ticks the
+  loop had to skip (overruns, see services.common.loop) are stepped with the same input before the next
+  publication, up to ``MAX_CATCH_UP`` steps.
 * A driver input older than ``--stale`` seconds is held (the last one keeps acting) and reported in the status
   (``input_stale``), as a real cabin would keep its pedals where they are when the acquisition board goes silent.
 * The start button (``DriverInput.buttons`` bit 1) restarts a stalled engine.
@@ -17,9 +17,10 @@ from services.common.messages import DriverInput, VehicleState
 from services.vehicle.runner import MAX_CATCH_UP, START_BUTTON, VehicleRunner, to_message
 
 
-def run_node(node: Node, runner: VehicleRunner, rate_hz: float, stale_s: float) -> int:
+def run_node(node: Node, runner: VehicleRunner, rate_hz: float, stale_s: float, steps_per_tick: int = 1) -> int:
+    """Loop at ``rate_hz`` (the publication rate), ``steps_per_tick`` integration steps per tick."""
     inputs = node.latest(node.keys.driver_input, DriverInput)
-    pub = node.publisher(node.keys.vehicle_state, VehicleState)
+    pub = node.publisher(node.keys.vehicle_state, VehicleState, nominal_hz=rate_hz)
     loop = node.loop = RateLoop(rate_hz)
     stale = {"stale": True, "stale_events": 0}
 
@@ -34,7 +35,7 @@ def run_node(node: Node, runner: VehicleRunner, rate_hz: float, stale_s: float) 
     last_tick = -1
     while not node.stop_event.is_set():
         k = loop.wait()
-        n = min(k - last_tick, MAX_CATCH_UP) if last_tick >= 0 else 1
+        n = min((k - last_tick) * steps_per_tick, MAX_CATCH_UP) if last_tick >= 0 else steps_per_tick
         last_tick = k
         u = inputs.get()
         is_stale = inputs.age_s() > stale_s

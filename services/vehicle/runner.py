@@ -38,7 +38,10 @@ class VehicleRunner:
             self.t += self.dt
             self.steps += 1
         assert out is not None
-        return to_message(out, self.t)
+        msg = to_message(out, self.t)
+        if u is not None:
+            msg.input_stamp_ns = u.stamp_ns
+        return msg
 
 
 def to_message(o: Any, t: float) -> VehicleState:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from services.common import messages
+from services.common import messages, rates
 from services.common.keys import WORLD_TRAFFIC, CabinKeys
 from services.common.record import read_messages
 from services.gateway_can import safety
@@ -52,7 +52,7 @@ def test_the_platoon_drive_runs_with_the_platform_inside_its_envelope(runs: list
     # stays there for the whole drive: no fault, no watchdog trip, no lost SYNC, no end stop
     assert g["running_from_s"] is not None and g["running_from_s"] < 1.0
     assert g["stayed_running"] and g["faults"] == [] and g["watchdog_trips"] == 0 and g["mode"] == "running"
-    assert g["sync_count"] == round(DURATION * 1000) and g["syncs_lost"] == 0 and g["end_stop_hits"] == 0
+    assert g["sync_count"] == round(DURATION * rates.SYNC_HZ) and g["syncs_lost"] == 0 and g["end_stop_hits"] == 0
     rail, _, _ = safety.load_limits()
     p = s["platform"]
     assert p["inside_envelope"] and p["rail_max_abs_m"] <= rail.soft_max

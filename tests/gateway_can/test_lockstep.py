@@ -7,23 +7,30 @@ The limits are those of ``config/gateway.toml`` (the envelope's bounds are read 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
 
-from services.common.messages import EStop, GatewayCommand
+from services.common.messages import EStop, GatewayCommand, VehicleState
 from services.cosim.drive_chain import DriveChain, Setpoints
 from services.drives import objects as ob
 from services.drives.emulator import DriveAxis
 from services.gateway_can import safety
 from services.gateway_can.gateway import GatewayOptions
 from services.gateway_can.master import CMD_ENABLE_OPERATION, CMD_QUICK_STOP, MasterConfig
+from services.haptics.controller import load_haptics_params
+from services.haptics.runner import HapticsRunner
+from services.haptics.wheel_loop import WheelLoop
 from services.platform import plant
 
 RAIL, SEAT, WHEEL = safety.load_limits()
-DT = GatewayOptions().dt
+OPTS = GatewayOptions(sync_hz=1000.0, state_every=4)
+"""The cycle counts and durations of these tests are written for a 1 kHz SYNC (the default is 500 Hz: the cosim
+tests run that one); every chain here runs at this rate."""
+DT = OPTS.dt
 
 
 class Setpoint:
@@ -89,7 +96,7 @@ def running(c: DriveChain) -> int:
 
 @pytest.fixture
 def chain() -> Iterator[DriveChain]:
-    with DriveChain() as c:
+    with DriveChain(OPTS) as c:
         running(c)
         yield c
 
@@ -112,7 +119,7 @@ def test_boot_then_homing_moves_every_axis_gently_to_neutral_then_running() -> N
     axes = [DriveAxis("rail", p[0], ob.load_od("rail"), position=0.12),
             DriveAxis("seat", p[1], ob.load_od("seat"), position=math.radians(-4.0)),
             DriveAxis("wheel", p[2], ob.load_od("wheel"))]
-    with DriveChain(drive_axes=axes) as c:
+    with DriveChain(OPTS, drive_axes=axes) as c:
         c.boot()
         assert c.gateway.mode == "idle" and all(link.needs_boot is False for link in c.master.links.values())
         tr = Trace()
@@ -283,7 +290,7 @@ def test_heartbeat_loss_faults_the_gateway_and_reset_reboots_the_nodes(chain: Dr
 
 
 def test_a_refused_enable_is_a_fault_after_the_step_timeout() -> None:
-    with DriveChain() as c:
+    with DriveChain(OPTS) as c:
         c.axes["seat"].safe_torque_off = True                      # STO open: Switch on is refused
         c.boot()
         n = run(c, 5000, until=lambda: c.gateway.mode == "fault")
@@ -306,7 +313,7 @@ def test_an_sdo_answer_lost_at_boot_is_retried() -> None:
         return True
 
     log: list[str] = []
-    with DriveChain(master=MasterConfig(sdo_timeout=0.1)) as c:
+    with DriveChain(OPTS, master=MasterConfig(sdo_timeout=0.1)) as c:
         c.gateway.log = log.append
         c.to_gateway = lose_first_wheel_sdo_answer
         running(c)
@@ -315,7 +322,7 @@ def test_an_sdo_answer_lost_at_boot_is_retried() -> None:
 
 
 def test_a_drive_that_never_boots_leaves_the_gateway_in_fault_with_the_healthy_axes_off() -> None:
-    with DriveChain(GatewayOptions(boot_timeout=0.2), drive_names=("rail", "seat")) as c:
+    with DriveChain(dataclasses.replace(OPTS, boot_timeout=0.2), drive_names=("rail", "seat")) as c:
         c.boot()
         run(c, 1)
         g = c.gateway
@@ -329,7 +336,7 @@ def test_two_runs_send_the_same_frames_on_either_bus() -> None:
     """Deterministic, and python-can's virtual bus carries exactly what the lock-step pair does."""
     def frames(bus: str) -> list[tuple[int, bytes]]:
         out: list[tuple[int, bytes]] = []
-        with DriveChain(seed=3, bus=bus) as c:
+        with DriveChain(OPTS, seed=3, bus=bus) as c:
             c.boot()
             sp = Setpoint(lambda t: 0.1 * math.sin(t))
             for _ in range(1500):
@@ -375,3 +382,57 @@ def test_a_slower_sync_moves_the_platform_in_the_same_time(sync_hz: float) -> No
         # and one period of servo delay at 0.6 m/s at most
         assert rms < 0.003 + 0.63 / sync_hz, rms
         assert max(abs(x) for x in enc) > 0.19                # the whole amplitude: not advancing at a quarter
+
+
+def test_each_driver_input_reaches_the_first_target_that_carries_it_once_in_order(chain: DriveChain) -> None:
+    """Gateway.effects (the driver → CAN latency's end): every sample's input stamp is reported once, in order,
+    at the first cycle whose played target depends on it: never before it arrived, at most the jitter buffer's
+    delay after."""
+    c = chain
+    t0 = c.t
+    pushed: dict[int, int] = {}
+    seen: list[tuple[int, int]] = []
+    last: tuple[int, float, float | None, float] = (-1, 0.0, None, 0.0)
+    count = stamp = 0
+    for k in range(1, 2001):
+        t = c.t + c.dt
+        if k % 4 == 0:                      # 250 Hz samples, as the cueing's
+            count += 1
+            stamp = 10_000 + count
+            last = (count, t, 0.05 * math.sin(t - t0), 0.05 * math.cos(t - t0))
+            pushed[stamp] = k
+        c.step({"rail": last}, {"rail": stamp})
+        seen += [(s, k) for a, s in c.gateway.effects if a == "rail"]
+    stamps = [s for s, _ in seen]
+    assert stamps == sorted(set(stamps))
+    assert set(pushed) - set(stamps) <= {max(pushed)}      # all but the newest, still ahead of the playback
+    lags = [k - pushed[s] for s, k in seen]
+    assert min(lags) >= 0 and max(lags) <= round(OPTS.setpoint_delay / DT) + 1, (min(lags), max(lags))
+
+
+def test_the_wheel_loop_beside_the_master_sends_its_torque_in_the_same_cycle(chain: DriveChain) -> None:
+    c = chain
+    loop = WheelLoop(HapticsRunner(load_haptics_params()), OPTS.sync_hz)
+    assert loop.steps == 1
+    vs = VehicleState(speed=15.0, aligning_torque=4.0, input_stamp_ns=77)
+    demands: list[float] = []
+    targets: list[float] = []
+    first = None
+    for k in range(1000):
+        w = loop.cycle(c.gateway, vs, True, c.gateway.state_time())
+        c.step({"wheel": w}, {"wheel": 77})
+        if first is None and ("wheel", 77) in c.gateway.effects:
+            first = k
+        assert w[2] is not None
+        demands.append(w[2])
+        targets.append(c.gateway.axes["wheel"].tq.target)
+    # no transport inside the loop: the demand of cycle k is the torque target of cycle k (within the clamp)
+    assert np.array_equal(np.clip(demands, -WHEEL.max_torque, WHEEL.max_torque), targets)
+    assert first == 0 and not loop.runner.feedback_stale
+    assert max(abs(d) for d in demands) > 0.1                   # the aligning moment is rendered
+    command(c, "hold", 1)
+    for _ in range(1000):
+        c.step({"wheel": loop.cycle(c.gateway, vs, True, c.gateway.state_time())})
+    # out of running the loop is not stepped: its torque ramps to 0, and so does the wheel's command
+    assert c.gateway.mode == "hold" and loop.runner.feedback_stale
+    assert loop.runner.torque == 0.0 and c.gateway.axes["wheel"].target == 0.0

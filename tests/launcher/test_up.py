@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -11,6 +12,7 @@ import time
 from pathlib import Path
 
 from services.common.record import read_messages
+from services.gateway_can.gateway import GatewayOptions
 from services.launcher.registry import SERVICES
 from tests.conftest import ROOT, Proc, child_env, free_port, minisim_cmd
 
@@ -26,21 +28,37 @@ def up(tmp: Path, *args: str, timeout: float = 120) -> tuple[subprocess.Complete
     return res, out, f"tcp/127.0.0.1:{port}"
 
 
-def test_up_starts_the_services_sees_them_alive_and_stops_them_cleanly(tmp_path: Path) -> None:
-    res, out, _ = up(tmp_path, "--duration", "5", "--service", f"probe={PROBE} --name probe")
+def test_a_short_drive_of_the_whole_cabin_works_and_its_verdict_says_why(tmp_path: Path) -> None:
+    res, out, _ = up(tmp_path, "--duration", "20", "--service", f"probe={PROBE} --name probe", timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "recorder is alive" in res.stdout and "probe is alive" in res.stdout
     assert "not yet implemented" in res.stdout           # says what is missing, never fakes it
+    assert "cabin ready: gateway running" in res.stdout  # the driver starts once the platform is homed
     report = json.loads((out / "up.json").read_text())
-    assert report["ok"] is True and report["failures"] == []
+    assert report["ok"] is True and report["failures"] == [] and report["reasons"] == [], report["reasons"]
     by_name = {s["name"]: s for s in report["services"]}
     existing = {spec.name for spec in SERVICES if spec.exists()}
-    # one machine: the emulated drives run inside the gateway's process (--drives in-gateway, the default)
-    assert set(by_name) == {"recorder", "probe"} | existing - {"drives"}
-    assert "--emulate-drives" in by_name["gateway_can"]["argv"]
+    # one machine: the emulated drives and the haptic wheel loop run inside the gateway's process (the defaults)
+    assert set(by_name) == {"recorder", "probe"} | existing - {"drives", "haptics"}
+    assert {"--emulate-drives", "--haptics"} <= set(by_name["gateway_can"]["argv"])
     assert set(report["missing"]) == {spec.name for spec in SERVICES} - existing
     assert all(s["exit_code"] == 0 and s["alive_after_s"] is not None for s in by_name.values())
-    assert 5.0 <= report["duration_s"] < 60
+    assert 20.0 <= report["duration_s"] < 200
+    # the verdict: the drive chain ran for the drive, every key at its nominal rate, CPU per process
+    v = report["verdict"]
+    dc = v["drive_chain"]
+    assert dc["mode"] == "running" and dc["faults"] == [] and dc["watchdog_trips"] == 0
+    assert 0 < dc["running_after_s"] <= 5.0
+    assert set(dc["seconds_in_mode"]) <= {"idle", "homing", "running"}
+    assert dc["seconds_in_mode"]["running"] >= 19.0
+    assert dc["rail_max_abs_m"] > 0.01                    # the platform moved: the drive's accelerations are cued
+    assert dc["rail_tracking_rms_m"] < 0.002              # and tracked the cueing (Kalman vs setpoint at the same t)
+    assert dc["driver_to_can_ms"]["rail_samples"] > 100   # driver inputs reached the CAN targets, stamped per hop
+    nominal = {k["key"]: k for k in v["keys"] if k["nominal_hz"] > 0}
+    for key in ("vehicle/state", "cueing/platform_setpoint", "seat/setpoint", "drives/state", "driver/input"):
+        k = nominal[f"minisim/cab0/{key}"]
+        assert k["within_10pct"], k
+    assert set(v["cpu_percent"]) == {n for n in by_name} | {"up"} and v["cpu_percent_total"] > 0
     # the recording is a finished file holding the probe's messages (≈100 Hz for ≈5 s)
     got = [r for r in read_messages(out / "recording.mcap", allow_truncated=False)
            if r.topic == "minisim/cab0/haptics/torque"]
@@ -48,6 +66,44 @@ def test_up_starts_the_services_sees_them_alive_and_stops_them_cleanly(tmp_path:
     assert got[0].schema_name == "minisim.HapticsTorque"
     page = (out / "report.html").read_text()
     assert "minisim/cab0/haptics/torque" in page and "probe" in page
+
+
+def test_a_drive_whose_emulator_stalls_for_half_a_second_faults_parks_at_neutral_and_is_not_ok(
+        tmp_path: Path, procs: list[Proc]) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "run"
+    p = Proc(minisim_cmd("up", "--out", str(out), "--router-listen", ep, "--no-live", "--duration", "15",
+                         "--drives", "process"), text=True)
+    procs.append(p)
+    drives_pid, ready, seen = None, "", []
+    assert p.p.stdout is not None
+    for line in p.p.stdout:            # up's own lines: the drives' pid, the gateway running, the drive's start
+        seen.append(line)
+        if line.startswith("started drives (pid "):
+            drives_pid = int(line.split("pid ")[1].rstrip(")\n"))
+        if line.startswith("cabin "):
+            ready = line
+        if line.startswith("all ") and "services alive" in line:
+            break
+    if drives_pid is None or not ready.startswith("cabin ready: gateway running"):
+        p.end()
+        raise AssertionError("".join(seen) + p.p.stderr.read() if p.p.stderr else "")
+    os.kill(drives_pid, signal.SIGSTOP)
+    threading.Event().wait(0.5)        # the stall itself (5 heartbeat timeouts), not a synchronisation
+    os.kill(drives_pid, signal.SIGCONT)
+    rest, err = p.p.communicate(timeout=200)
+    assert p.p.returncode == 1, rest + err
+    report = json.loads((out / "up.json").read_text())
+    assert report["ok"] is False and report["failures"] == []          # every process ran to the end...
+    dc = report["verdict"]["drive_chain"]                              # ...but the drive chain did not
+    assert dc["mode"] == "fault" and any("heartbeat lost" in f for f in dc["faults"]), dc
+    assert any(r.startswith("gateway: fault: ") and "heartbeat lost" in r for r in report["reasons"])
+    assert dc["seconds_in_mode"]["fault"] > 1.0
+    # the drives came back: the rail was led to neutral through the envelope, then disabled
+    assert abs(dc["rail_position_m"]) <= GatewayOptions().home_tolerance["rail"]
+    assert "heartbeat lost" in err.splitlines()[-1]                    # the one-line reason
+    page = (out / "report.html").read_text()
+    assert "The drive did not work" in page and "heartbeat lost" in page
 
 
 def test_a_service_that_fails_to_start_makes_up_fail_and_name_it(tmp_path: Path) -> None:
@@ -87,7 +143,7 @@ def test_status_lists_the_services_of_a_running_up_and_fails_when_none_answer(tm
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     p = Proc(minisim_cmd("up", "--out", str(tmp_path / "run"), "--router-listen", ep, "--no-live", "--duration",
-                         "0", "--service", f"probe={PROBE} --name probe"), text=True)
+                         "0", "--only", "recorder", "--service", f"probe={PROBE} --name probe"), text=True)
     procs.append(p)
     ready = threading.Event()
 

@@ -217,7 +217,7 @@ def test_determinism() -> None:
 def test_outputs_names_match_the_vehicle_state_message() -> None:
     from services.common.messages import VehicleState
 
-    fields = set(VehicleState.__struct_fields__) - {"t", "stamp_ns", "lane"}
+    fields = set(VehicleState.__struct_fields__) - {"t", "stamp_ns", "lane", "input_stamp_ns"}
     assert fields == set(M.Outputs._fields)
 
 

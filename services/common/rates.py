@@ -1,0 +1,43 @@
+"""The cabin's default rates, one place for the live services, ``minisim up`` and ``minisim cosim`` [Hz].
+
+Chosen by measurement (DESIGN.md, Timing and the CPU budget): on a 2-core machine each 1 kHz Zenoh link costs
+~5 % of a core per subscriber and 7–8 % in its publisher, so what services *exchange* runs at the rate its
+consumer needs, while the vehicle still *integrates* at 1 kHz. Every rate stays a command-line option.
+"""
+
+from __future__ import annotations
+
+VEHICLE_HZ = 1000.0
+"""Vehicle integration step (the cabin's master clock): the tyre and powertrain dynamics need 1 ms."""
+
+VEHICLE_PUBLISH_HZ = 250.0
+"""``vehicle/state``: the vehicle wakes and publishes every 4th step. It feeds the cueing and seat paths
+(classical washout break frequencies below 2 Hz; the paper's platform bandwidth is a few Hz), the driver (100 Hz)
+and traffic (100 Hz); 250 Hz keeps the sample-and-hold delay (2 ms mean) small against the 20 ms watchdog."""
+
+CUEING_HZ = VEHICLE_PUBLISH_HZ
+"""Rail cueing: one step per vehicle sample (``cueing/platform_setpoint`` at this rate); the gateway's jitter
+buffer interpolates between samples at every SYNC."""
+
+CUEING_MPC_HZ = 100.0
+"""Rail cueing with the MPC (one QP per step)."""
+
+SEAT_HZ = VEHICLE_PUBLISH_HZ
+"""Seat cueing, like the rail's."""
+
+SYNC_HZ = 500.0
+"""CANopen SYNC: what a 1 Mbit/s bus carries with three axes mapped as the README says (10 frames per cycle:
+~45 % nominal, ~54 % with worst-case bit stuffing at 500 Hz; 89–108 % at 1 kHz)."""
+
+DRIVES_STATE_HZ = 250.0
+"""``drives/state`` (every 2nd SYNC at 500 Hz): ample for evaluating perceived cues and for the page."""
+
+TRAFFIC_HZ = 100.0
+"""SUMO steps of 0.01 s."""
+
+DRIVER_HZ = 100.0
+"""The automatic driver's decisions (its model's reaction time is 0.2–1 s)."""
+
+
+def cueing_hz(algorithm: str) -> float:
+    return CUEING_MPC_HZ if algorithm == "mpc" else CUEING_HZ
