@@ -26,6 +26,7 @@ behaviour exact and fast; real-clock jitter figures belong to ``make bench``.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -60,6 +61,34 @@ def set_timer_slack(ns: int = TIMER_SLACK_NS) -> bool:
         return int(ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, ns, 0, 0, 0)) == 0
     except (OSError, AttributeError):
         return False
+
+
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
+REALTIME_PRIORITY = 50
+"""SCHED_FIFO priority ``minisim up --realtime`` gives the loops of the gateway and the vehicle (below the kernel's
+own interrupt threads at 50 on PREEMPT_RT kernels' defaults, above every normal process)."""
+
+
+def set_realtime(priority: int) -> str:
+    """SCHED_FIFO at ``priority`` for the calling thread and the process's memory locked as it is touched (Linux
+    ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: pages are locked when they fault in, so Zenoh's large
+    virtual reservations, ~1.5 GB per process here, do not become resident). Returns '' or why not (the caller
+    logs it and runs at normal priority)."""
+    if priority <= 0:
+        return ""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        return f"SCHED_FIFO {priority} refused: {exc}"
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        if int(libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)) != 0:
+            return f"SCHED_FIFO {priority} set, mlockall refused: {os.strerror(ctypes.get_errno())}"
+    except (OSError, AttributeError) as exc:
+        return f"SCHED_FIFO {priority} set, mlockall unavailable: {exc}"
+    return ""
 
 
 class SystemClock:

@@ -23,7 +23,6 @@ queued (:meth:`Gateway.put`); the loop takes them at the start of a cycle.
 from __future__ import annotations
 
 import gc
-import os
 import sys
 import threading
 import time
@@ -35,7 +34,7 @@ import numpy as np
 
 from services.common.bus import Mailbox, Node
 from services.common.canbus import drain
-from services.common.loop import RateLoop, percentile_stats
+from services.common.loop import RateLoop, percentile_stats, set_realtime
 from services.common.messages import (
     DriverInput,
     DrivesState,
@@ -91,16 +90,6 @@ class EffectLatency:
             out[f"driver_to_can_{axis}_samples"] = self.n[axis]
         return out
 
-
-def set_realtime(priority: int) -> str:
-    """SCHED_FIFO at ``priority`` for the calling thread (Linux); returns '' or why it was not possible."""
-    if priority <= 0:
-        return ""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError) as exc:
-        return f"SCHED_FIFO {priority} refused: {exc}"
-    return ""
 
 
 def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder: Any = None,

@@ -43,12 +43,16 @@ from services.common.cli import (
     stop_on_signals,
 )
 from services.common.keys import CabinKeys, check_chunk, service_of_alive_key
+from services.common.loop import REALTIME_PRIORITY
 from services.common.messages import Status
 from services.launcher.registry import RECORDER, SERVICES, ServiceSpec
 from services.launcher.report import rail_tracking, write_report
 from services.launcher.status import collect, status_table
 from services.launcher.verdict import Drive, cpu_seconds, judge
 
+REALTIME_SERVICES = ("gateway_can", "vehicle")
+"""The loops that keep the cabin's deadlines: the SYNC (with the emulated drives and the wheel loop in it) and the
+master clock."""
 DEFAULT_DURATION_S = 70.0  # the platoon scenario: its lead stops at 59 s
 
 
@@ -93,6 +97,9 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--haptics", choices=("in-gateway", "process"), default="in-gateway",
                    help="where the haptic wheel loop closes: in the gateway's SYNC loop beside the CAN master "
                         "(in-gateway, default), or in minisim-haptics over Zenoh (process)")
+    p.add_argument("--realtime", type=int, default=REALTIME_PRIORITY, metavar="PRIO",
+                   help="SCHED_FIFO priority of the gateway's and the vehicle's loops where the system allows it "
+                        f"(root or CAP_SYS_NICE; else they log it and run normally); 0 = off ({REALTIME_PRIORITY})")
     p.add_argument("--alive-timeout", type=float, default=20.0, metavar="S",
                    help="each service must be alive within S seconds of its start (20)")
     p.add_argument("--ready-timeout", type=float, default=15.0, metavar="S",
@@ -180,6 +187,8 @@ class Supervisor:
                     continue            # emulated inside the gateway's process (--emulate-drives)
                 if spec.name == "gateway_can":
                     extra.append("--emulate-drives")
+            if self.args.realtime > 0 and spec.name in REALTIME_SERVICES:
+                extra += ["--realtime", str(self.args.realtime)]
             if self.args.haptics == "in-gateway":
                 if spec.name == "haptics":
                     continue            # the wheel loop closes in the gateway's SYNC loop (--haptics)
@@ -497,6 +506,8 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
     args = parse(up_parser(prog), argv)
 
     def body() -> int:
+        if not 0 <= args.realtime <= 99:
+            raise UsageError(f"--realtime must be 0..99, got {args.realtime}")
         if args.duration < 0:
             raise UsageError(f"--duration must be >= 0, got {args.duration}")
         check_endpoint(args.router_listen)

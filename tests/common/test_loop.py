@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 
 import numpy as np
@@ -172,3 +173,22 @@ def test_a_loop_on_the_system_clock_sleeps_with_1_us_timer_slack_in_its_own_thre
     t.join(10)
     assert seen == [TIMER_SLACK_NS, 1]
     assert int(libc.prctl(30, 0, 0, 0, 0)) == before       # per thread: the caller's is untouched
+
+
+def test_set_realtime_says_what_it_did() -> None:
+    """In a child (mlockall is process-wide): '' means the thread runs SCHED_FIFO with its memory locked; a
+    reason names what the system refused, and a refused policy leaves the thread as it was."""
+    import subprocess
+    import sys
+
+    code = ("import os, json; from services.common.loop import set_realtime; why = set_realtime(10); "
+            "print(json.dumps([why, os.sched_getscheduler(0) == os.SCHED_FIFO, set_realtime(0)]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    why, fifo, off = json.loads(out.stdout)
+    assert off == ""
+    if why == "":
+        assert fifo
+    elif why.startswith("SCHED_FIFO 10 refused"):
+        assert not fifo
+    else:
+        assert fifo and "mlockall" in why, why

@@ -41,6 +41,9 @@ def test_a_short_drive_of_the_whole_cabin_works_and_its_verdict_says_why(tmp_pat
     # one machine: the emulated drives and the haptic wheel loop run inside the gateway's process (the defaults)
     assert set(by_name) == {"recorder", "probe"} | existing - {"drives", "haptics"}
     assert {"--emulate-drives", "--haptics"} <= set(by_name["gateway_can"]["argv"])
+    for name in ("gateway_can", "vehicle"):      # the loops that keep the deadlines, at SCHED_FIFO where allowed
+        argv = by_name[name]["argv"]
+        assert argv[argv.index("--realtime") + 1] == "50"
     assert set(report["missing"]) == {spec.name for spec in SERVICES} - existing
     assert all(s["exit_code"] == 0 and s["alive_after_s"] is not None for s in by_name.values())
     assert 20.0 <= report["duration_s"] < 200
