@@ -60,6 +60,23 @@ def positive_float(value: str) -> float:
     return v
 
 
+def _priority(value: str) -> int:
+    try:
+        v = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid priority {value!r}") from None
+    if not 0 <= v <= 99:
+        raise argparse.ArgumentTypeError(f"must be 0..99, got {value!r}")
+    return v
+
+
+def add_realtime_argument(parser: argparse.ArgumentParser, what: str = "the loop") -> None:
+    """``--realtime PRIO``: ``what`` at SCHED_FIFO priority PRIO (services.common.loop.set_realtime)."""
+    parser.add_argument("--realtime", type=_priority, default=0, metavar="PRIO",
+                        help=f"run {what} at SCHED_FIFO priority PRIO (1-99; needs root or CAP_SYS_NICE, else it is "
+                             "logged and skipped; 0 = normal, default)")
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the shared bus options to ``parser`` (in a group of their own)."""
     g = parser.add_argument_group("bus (Zenoh)")

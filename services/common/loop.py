@@ -25,6 +25,7 @@ behaviour exact and fast; real-clock jitter figures belong to ``make bench``.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import threading
@@ -70,14 +71,23 @@ own interrupt threads at 50 on PREEMPT_RT kernels' defaults, above every normal 
 
 
 def set_realtime(priority: int) -> str:
-    """SCHED_FIFO at ``priority`` for the calling thread and the process's memory locked as it is touched (Linux
-    ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: pages are locked when they fault in, so Zenoh's large
-    virtual reservations, ~1.5 GB per process here, do not become resident). Returns '' or why not (the caller
-    logs it and runs at normal priority)."""
+    """SCHED_FIFO at ``priority`` for every thread of the process (threads started later inherit it), and the
+    process's memory locked as it is touched (Linux ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``: pages
+    are locked when they fault in, so Zenoh's large virtual reservations, ~1.5 GB per process here, do not become
+    resident). Every thread, not only the loop's: the loop needs the GIL, and a thread at normal priority holding
+    it (a Zenoh callback, the status reply) while a CPU hog preempts it stalled a SYNC loop at SCHED_FIFO for
+    114 ms (a heartbeat fault) — priority inversion. Returns '' or why not (the caller logs it and runs at normal
+    priority)."""
     if priority <= 0:
         return ""
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        param = os.sched_param(priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, param)
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+            except ProcessLookupError:
+                pass              # a thread that ended meanwhile
     except (AttributeError, OSError) as exc:
         return f"SCHED_FIFO {priority} refused: {exc}"
     try:
@@ -89,6 +99,17 @@ def set_realtime(priority: int) -> str:
     except (OSError, AttributeError) as exc:
         return f"SCHED_FIFO {priority} set, mlockall unavailable: {exc}"
     return ""
+
+
+def go_realtime(priority: int, log: logging.Logger) -> None:
+    """:func:`set_realtime` for the calling thread, saying in ``log`` what it did."""
+    if priority <= 0:
+        return
+    why = set_realtime(priority)
+    if why:
+        log.warning("%s: running at normal priority", why)
+    else:
+        log.info("loop at SCHED_FIFO %d, memory locked", priority)
 
 
 class SystemClock:

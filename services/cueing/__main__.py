@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node
-from services.common.cli import Parser, add_bus_arguments, run_service
+from services.common.cli import Parser, add_bus_arguments, add_realtime_argument, run_service
 from services.cueing import algorithms
 from services.cueing.base import cabin_limits, condition
 from services.cueing.node import CueingRunner, run_node
@@ -22,6 +22,7 @@ def parser(prog: str = "minisim-cueing") -> Parser:
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help=f"algorithm rate; default {rates.CUEING_HZ:g} (vehicle/state's), "
                         f"{rates.CUEING_MPC_HZ:g} for mpc")
+    add_realtime_argument(p, "the cueing's thread")
     p.add_argument("--tilt", action="store_true", help="tilt coordination (platform or seat with pitch DOF)")
     add_bus_arguments(p)
     return p
@@ -32,7 +33,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         limits = condition(args.condition).limits if args.condition else cabin_limits()
         rate = args.rate or rates.cueing_hz(args.algorithm)
         runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=args.tilt, params_file=args.params)
-        return run_node(node, runner)
+        return run_node(node, runner, realtime=args.realtime)
 
     return run_service("minisim-cueing", "cueing", parser(), argv, body)
 

@@ -14,11 +14,12 @@ from __future__ import annotations
 import threading
 
 from services.common.bus import Node
+from services.common.loop import go_realtime
 from services.common.messages import PlatformSetpoint, VehicleState
 from services.cueing.runner import MAX_CATCH_UP, CueingRunner
 
 
-def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5) -> int:
+def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5, realtime: int = 0) -> int:
     """Loop until ``node.stop_event``: wait for a new vehicle state, step, publish."""
     wake = threading.Event()
     inbox = node.latest(node.keys.vehicle_state, VehicleState, wake=wake)
@@ -26,6 +27,7 @@ def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5) -> int:
     pub = node.publisher(node.keys.platform_setpoint, PlatformSetpoint, nominal_hz=1.0 / runner.dt)
     node.status_extra = runner.figures
     node.ready()
+    go_realtime(realtime, node.log)    # this thread computes and publishes each setpoint
     last_count = 0
     while not node.stop_event.is_set():
         vs = inbox.wait_newer(wake, last_count, stale_s)

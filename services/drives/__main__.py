@@ -7,7 +7,16 @@ import threading
 from collections.abc import Sequence
 
 from services.common import canbus
-from services.common.cli import Parser, add_bus_arguments, parse, run_cli, run_service, setup_logging, stop_on_signals
+from services.common.cli import (
+    Parser,
+    add_bus_arguments,
+    add_realtime_argument,
+    parse,
+    run_cli,
+    run_service,
+    setup_logging,
+    stop_on_signals,
+)
 from services.drives.node import run
 
 
@@ -28,6 +37,7 @@ def parser(prog: str = "minisim-drives") -> Parser:
     src.add_argument("--cabin-key", action="store_true",
                      help="send the cabin frames from the cabin's driver/input on Zenoh")
     p.add_argument("--no-zenoh", action="store_true", help="CAN only: no liveliness or status on Zenoh")
+    add_realtime_argument(p, "the drives' threads")
     p.add_argument("--verbose", "-v", action="store_true")
     add_bus_arguments(p)
     return p

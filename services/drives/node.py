@@ -13,6 +13,7 @@ import can
 
 from services.common import canbus
 from services.common.cli import UsageError
+from services.common.loop import go_realtime
 from services.common.messages import DriverInput
 from services.drives.axes import make_axes, parse_axes
 from services.drives.bus import DriveBus
@@ -62,6 +63,8 @@ def run(args: argparse.Namespace, node: Any, stop: threading.Event) -> int:
                  ", ".join(f"{a.axis}={a.node_id}" for a in axes))
         if node is not None:
             node.ready()
+        # the drives' receive and heartbeat threads, like a real drive's firmware
+        go_realtime(args.realtime, log)
         while not stop.wait(0.2):   # a bounded wait: the SIGTERM handler runs on this (main) thread
             pass
         return 0

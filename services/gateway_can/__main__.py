@@ -13,7 +13,14 @@ import can
 
 from services.common import canbus, rates
 from services.common.bus import Node
-from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, run_service
+from services.common.cli import (
+    Parser,
+    UsageError,
+    add_bus_arguments,
+    add_realtime_argument,
+    positive_float,
+    run_service,
+)
 from services.common.params import ConfigError
 from services.drives import objects as ob
 from services.drives.axes import make_axes, parse_axes
@@ -53,8 +60,7 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
     p.add_argument("--heartbeat-ms", type=int, default=mc.heartbeat_ms, metavar="MS",
                    help=f"producer heartbeat written to the drives (0x1017); {mc.heartbeat_factor:g} periods of "
                         f"silence = fault ({mc.heartbeat_ms} ms: {mc.heartbeat_timeout * 1e3:g} ms)")
-    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
-                   help="run the SYNC loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
+    add_realtime_argument(p, "the SYNC loop")
     p.add_argument("--sync-catch-up", type=int, default=None, metavar="N",
                    help="after a stall of the loop, send up to N overdue SYNCs at once instead of skipping them "
                         "(default: 50 on the emulated buses, whose drives advance one period per SYNC; 0 on "
@@ -82,8 +88,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         every = args.sync_hz / args.state_rate
         if every < 1 or abs(every - round(every)) > 1e-9:
             raise UsageError(f"--state-rate must divide --sync-hz ({args.sync_hz:g}), got {args.state_rate:g}")
-        if not 0 <= args.realtime <= 99:
-            raise UsageError(f"--realtime must be 0..99, got {args.realtime}")
         if not 1 <= args.heartbeat_ms <= 1000:
             raise UsageError(f"--heartbeat-ms must be 1..1000, got {args.heartbeat_ms}")
         try:

@@ -34,7 +34,7 @@ import numpy as np
 
 from services.common.bus import Mailbox, Node
 from services.common.canbus import drain
-from services.common.loop import RateLoop, percentile_stats, set_realtime
+from services.common.loop import RateLoop, go_realtime, percentile_stats
 from services.common.messages import (
     DriverInput,
     DrivesState,
@@ -96,11 +96,11 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
              stop: threading.Event | None = None, realtime: int = 0, drives: DriveBus | None = None,
              wheel: WheelLoop | None = None, vehicle_stale_s: float = 0.1) -> int:
     """Loop at the SYNC rate until ``node.stop_event`` (or ``stop``); ``bitrate`` for the bus-load figure;
-    ``realtime`` > 0: the loop thread at that SCHED_FIFO priority (after the other threads have started, so
-    they keep the normal policy). ``drives``: emulated drives in this process, on the other end of the master's
-    bus (a :class:`~services.common.canbus.LockstepBus` pair): they handle each cycle's frames right after they
-    are sent, and answer before the next cycle, as on a real bus. ``wheel``: the haptic wheel loop in this
-    loop (services.haptics.wheel_loop) instead of ``haptics/torque`` from the haptics service; its torque is then
+    ``realtime`` > 0: the process's threads at that SCHED_FIFO priority (services.common.loop.set_realtime).
+    ``drives``: emulated drives in this process, on the other end of the master's bus (a
+    :class:`~services.common.canbus.LockstepBus` pair): they handle each cycle's frames right after they are sent,
+    and answer before the next cycle, as on a real bus. ``wheel``: the haptic wheel loop in this loop
+    (services.haptics.wheel_loop) instead of ``haptics/torque`` from the haptics service; its torque is then
     published on ``haptics/torque`` with ``drives/state``."""
     o = gw.opts
     stop_ev = stop or node.stop_event
@@ -166,9 +166,7 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
     node.status_extra = figures
     gw.boot()
     node.ready()
-    why = set_realtime(realtime)
-    if why:
-        node.log.warning("%s: running at normal priority", why)
+    go_realtime(realtime, node.log)
     # another thread holding the GIL (a Zenoh callback, the status queryable computing its figures) keeps the
     # SYNC loop waiting up to the interpreter's switch interval, 5 ms by default: ask for the GIL back sooner
     sys.setswitchinterval(2e-4)

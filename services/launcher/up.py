@@ -14,6 +14,7 @@ otherwise 1 and the failing services are named. ``<out>/up.json`` records what h
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shlex
@@ -50,9 +51,12 @@ from services.launcher.report import rail_tracking, write_report
 from services.launcher.status import collect, status_table
 from services.launcher.verdict import Drive, cpu_seconds, judge
 
-REALTIME_SERVICES = ("gateway_can", "vehicle")
-"""The loops that keep the cabin's deadlines: the SYNC (with the emulated drives and the wheel loop in it) and the
-master clock."""
+REALTIME_SERVICES = ("drives", "gateway_can", "vehicle", "cueing", "seat")
+"""The threads that keep the cabin's deadlines: the SYNC (with the emulated drives and the wheel loop in it), the
+master clock, and the two setpoint streams the gateway's 20 ms watchdog guards (with two CPU hogs beside a run,
+cueing at normal priority once left a 20 ms gap: a watchdog trip)."""
+NICE_SERVICES = ("drives", "gateway_can", "vehicle", "driver", "cueing", "seat", "haptics", "traffic")
+"""Started with ``--nice`` (every service of the cabin; not the recorder, whose ring buffers absorb a wait)."""
 DEFAULT_DURATION_S = 70.0  # the platoon scenario: its lead stops at 59 s
 
 
@@ -68,6 +72,8 @@ class Child:
     exit_code: int | None = None
     failure: str = ""
     stopped_by_us: bool = False
+    nice: int | None = None
+    """Its niceness, read after the start (None: unknown)."""
 
 
 @dataclass
@@ -100,6 +106,9 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--realtime", type=int, default=REALTIME_PRIORITY, metavar="PRIO",
                    help="SCHED_FIFO priority of the gateway's and the vehicle's loops where the system allows it "
                         f"(root or CAP_SYS_NICE; else they log it and run normally); 0 = off ({REALTIME_PRIORITY})")
+    p.add_argument("--nice", type=int, default=-10, metavar="N",
+                   help="niceness added to the cabin's services where allowed (all their threads: a CPU hog at "
+                        "normal priority then gets a tenth of their share); 0 = off (-10)")
     p.add_argument("--alive-timeout", type=float, default=20.0, metavar="S",
                    help="each service must be alive within S seconds of its start (20)")
     p.add_argument("--ready-timeout", type=float, default=15.0, metavar="S",
@@ -243,13 +252,18 @@ class Supervisor:
         for child in subset if subset is not None else self.children:
             child.log_fh = child.log_path.open("wb")
             try:
+                nice = self.args.nice if child.name in NICE_SERVICES else 0
                 child.proc = subprocess.Popen(child.argv, stdout=child.log_fh, stderr=subprocess.STDOUT,
                                               stdin=subprocess.DEVNULL, start_new_session=True,
-                                              preexec_fn=_die_with_parent)
+                                              preexec_fn=functools.partial(_in_child, nice))
             except OSError as exc:
                 child.failure = f"could not start: {exc}"
                 raise _Failed(f"{child.name} could not start: {exc.strerror}") from None
             child.started_mono = time.monotonic()
+            try:
+                child.nice = os.getpriority(os.PRIO_PROCESS, child.proc.pid)
+            except OSError:
+                child.nice = None
             if not self.live_ui:
                 self.say(f"started {child.name} (pid {child.proc.pid})")
 
@@ -260,6 +274,7 @@ class Supervisor:
         t0 = time.monotonic()
         deadline = t0 + self.args.ready_timeout
         mode = "?"
+        gw: Status | None = None
         while time.monotonic() < deadline and not self.stop.is_set():
             self.check_exits(starting=True)
             _, statuses, _ = collect(self.session, self.opts.cabin, 0.3)
@@ -270,7 +285,8 @@ class Supervisor:
                 if mode in ("running", "fault"):
                     break
             self.stop.wait(0.1)
-        self.say(f"cabin {'ready' if mode == 'running' else 'not ready'}: gateway {mode} after "
+        fault = f" ({gw.extra.get('fault')})" if gw is not None and gw.extra.get("fault") else ""
+        self.say(f"cabin {'ready' if mode == 'running' else 'not ready'}: gateway {mode}{fault} after "
                  f"{time.monotonic() - t0:.1f} s; the drive starts")
 
     def wait_alive(self, subset: list[Child] | None = None) -> None:
@@ -467,7 +483,7 @@ class Supervisor:
             "recording": str(self.recording) if self.recording else None,
             "missing": [s.name for s in self.missing],
             "services": [
-                {"name": c.name, "argv": c.argv, "pid": c.proc.pid if c.proc else None,
+                {"name": c.name, "argv": c.argv, "pid": c.proc.pid if c.proc else None, "nice": c.nice,
                  "alive_after_s": c.alive_after_s, "exit_code": c.exit_code, "failure": c.failure,
                  "log": str(c.log_path)}
                 for c in self.children
@@ -490,6 +506,17 @@ class _Failed(Exception):
     pass
 
 
+def _in_child(nice: int) -> None:
+    """In the child before exec: die with ``up``; ``nice`` added to its niceness where allowed (every thread it
+    starts inherits it: Zenoh's too, which deliver the samples its real-time loop waits for)."""
+    _die_with_parent()
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass        # not allowed: the verdict's services show the niceness each one got
+
+
 def _die_with_parent() -> None:
     """In the child before exec (Linux): get SIGTERM if ``up`` itself dies, even by SIGKILL — no orphans."""
     if sys.platform.startswith("linux"):
@@ -508,6 +535,8 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
     def body() -> int:
         if not 0 <= args.realtime <= 99:
             raise UsageError(f"--realtime must be 0..99, got {args.realtime}")
+        if not -20 <= args.nice <= 19:
+            raise UsageError(f"--nice must be -20..19, got {args.nice}")
         if args.duration < 0:
             raise UsageError(f"--duration must be >= 0, got {args.duration}")
         check_endpoint(args.router_listen)

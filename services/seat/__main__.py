@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node
-from services.common.cli import Parser, add_bus_arguments, positive_float, run_service
+from services.common.cli import Parser, add_bus_arguments, add_realtime_argument, positive_float, run_service
 from services.common.params import ConfigError
 from services.cueing.base import load_conditions
 from services.seat import cueing as seat
@@ -34,6 +34,7 @@ def parser(prog: str = "minisim-seat") -> Parser:
                    help="what the actuator tilts (the paper's manual switch): the whole seat or its back")
     p.add_argument("--rate", type=positive_float, default=rates.SEAT_HZ, metavar="HZ",
                    help=f"seat cueing rate ({rates.SEAT_HZ:g}, vehicle/state's)")
+    add_realtime_argument(p, "the seat's thread")
     p.add_argument("--config", default=None, metavar="FILE.toml", help="seat configuration (default config/seat.toml)")
     add_bus_arguments(p)
     return p
@@ -42,7 +43,7 @@ def parser(prog: str = "minisim-seat") -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         p = seat.params_for(args.part, args.condition, 1.0 / args.rate, seat_config=args.config)
-        return run_node(node, SeatRunner(p, args.condition or "full"))
+        return run_node(node, SeatRunner(p, args.condition or "full"), realtime=args.realtime)
 
     return run_service("minisim-seat", "seat", parser(), argv, body)
 

@@ -16,11 +16,12 @@ from __future__ import annotations
 import threading
 
 from services.common.bus import Node
+from services.common.loop import go_realtime
 from services.common.messages import PlatformSetpoint, SeatSetpoint, VehicleState
 from services.seat.runner import MAX_CATCH_UP, SeatRunner
 
 
-def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5) -> int:
+def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5, realtime: int = 0) -> int:
     """Loop until ``node.stop_event``: wait for a new vehicle state, step, publish."""
     wake = threading.Event()
     inbox = node.latest(node.keys.vehicle_state, VehicleState, wake=wake)
@@ -28,6 +29,7 @@ def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5) -> int:
     pub = node.publisher(node.keys.seat_setpoint, SeatSetpoint, nominal_hz=1.0 / runner.dt)   # as cueing's
     node.status_extra = runner.figures
     node.ready()
+    go_realtime(realtime, node.log)    # this thread computes and publishes each setpoint
     last_count = 0
     while not node.stop_event.is_set():
         vs = inbox.wait_newer(wake, last_count, stale_s)

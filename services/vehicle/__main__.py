@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node, query_one
-from services.common.cli import Parser, UsageError, add_bus_arguments, run_service
+from services.common.cli import Parser, UsageError, add_bus_arguments, add_realtime_argument, run_service
 from services.common.keys import WORLD_ROAD
 from services.common.messages import RoadGeometry
 from services.vehicle.model import load_vehicle_params
@@ -42,8 +42,7 @@ def parser(prog: str = "minisim-vehicle") -> Parser:
     p.add_argument("--publish-rate", type=float, default=rates.VEHICLE_PUBLISH_HZ, metavar="HZ",
                    help="loop and vehicle/state rate, a divisor of --rate: the loop integrates rate/publish-rate "
                         f"steps per wake-up ({rates.VEHICLE_PUBLISH_HZ:g})")
-    p.add_argument("--realtime", type=int, default=0, metavar="PRIO",
-                   help="run the loop at SCHED_FIFO priority PRIO (1-99; needs CAP_SYS_NICE; 0 = normal, default)")
+    add_realtime_argument(p)
     p.add_argument("--stale", type=float, default=0.1, metavar="S", help="driver input older than S s is stale")
     add_bus_arguments(p)
     return p
@@ -53,8 +52,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         if not (args.rate > 0 and args.initial_speed >= 0 and args.stale > 0):
             raise UsageError("--rate and --stale must be positive and --initial-speed >= 0")
-        if not 0 <= args.realtime <= 99:
-            raise UsageError(f"--realtime must be 0..99, got {args.realtime}")
         every = args.rate / args.publish_rate if args.publish_rate > 0 else 0.0
         if every < 1 or abs(every - round(every)) > 1e-9:
             raise UsageError(f"--publish-rate must divide --rate ({args.rate:g} Hz), got {args.publish_rate:g}")

@@ -12,7 +12,7 @@
 from __future__ import annotations
 
 from services.common.bus import Node
-from services.common.loop import RateLoop, set_realtime
+from services.common.loop import RateLoop, go_realtime
 from services.common.messages import DriverInput, VehicleState
 from services.vehicle.runner import MAX_CATCH_UP, START_BUTTON, VehicleRunner, to_message
 
@@ -20,7 +20,7 @@ from services.vehicle.runner import MAX_CATCH_UP, START_BUTTON, VehicleRunner, t
 def run_node(node: Node, runner: VehicleRunner, rate_hz: float, stale_s: float, steps_per_tick: int = 1,
              realtime: int = 0) -> int:
     """Loop at ``rate_hz`` (the publication rate), ``steps_per_tick`` integration steps per tick; ``realtime`` > 0:
-    the loop's thread at that SCHED_FIFO priority."""
+    the process at that SCHED_FIFO priority."""
     inputs = node.latest(node.keys.driver_input, DriverInput)
     pub = node.publisher(node.keys.vehicle_state, VehicleState, nominal_hz=rate_hz)
     loop = node.loop = RateLoop(rate_hz)
@@ -34,11 +34,7 @@ def run_node(node: Node, runner: VehicleRunner, rate_hz: float, stale_s: float, 
 
     node.status_extra = figures
     node.ready()
-    why = set_realtime(realtime)
-    if why:
-        node.log.warning("%s: running at normal priority", why)
-    elif realtime:
-        node.log.info("loop at SCHED_FIFO %d", realtime)
+    go_realtime(realtime, node.log)
     last_tick = -1
     while not node.stop_event.is_set():
         k = loop.wait()

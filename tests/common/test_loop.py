@@ -176,18 +176,22 @@ def test_a_loop_on_the_system_clock_sleeps_with_1_us_timer_slack_in_its_own_thre
 
 
 def test_set_realtime_says_what_it_did() -> None:
-    """In a child (mlockall is process-wide): '' means the thread runs SCHED_FIFO with its memory locked; a
+    """In a child (mlockall is process-wide): '' means every thread runs SCHED_FIFO with memory locked; a
     reason names what the system refused, and a refused policy leaves the thread as it was."""
     import subprocess
     import sys
 
-    code = ("import os, json; from services.common.loop import set_realtime; why = set_realtime(10); "
-            "print(json.dumps([why, os.sched_getscheduler(0) == os.SCHED_FIFO, set_realtime(0)]))")
+    # a thread started before the call (as Zenoh's are) gets the policy too: it may hold the GIL the loop needs
+    code = ("import os, json, threading; from services.common.loop import set_realtime\n"
+            "go = threading.Event(); t = threading.Thread(target=go.wait); t.start()\n"
+            "why = set_realtime(10)\n"
+            "other = os.sched_getscheduler(t.native_id) == os.SCHED_FIFO; go.set(); t.join()\n"
+            "print(json.dumps([why, os.sched_getscheduler(0) == os.SCHED_FIFO, other, set_realtime(0)]))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
-    why, fifo, off = json.loads(out.stdout)
+    why, fifo, other, off = json.loads(out.stdout)
     assert off == ""
     if why == "":
-        assert fifo
+        assert fifo and other
     elif why.startswith("SCHED_FIFO 10 refused"):
         assert not fifo
     else:
