@@ -173,7 +173,7 @@ class RateLoop:
     """
 
     def __init__(self, rate_hz: float, clock: Clock | None = None, *, window: int = 10_000,
-                 spin_us: float = 0.0, catch_up: int = 0) -> None:
+                 spin_us: float = 0.0, catch_up: int = 0, phase_s: float | None = None) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate must be positive, got {rate_hz!r}")
         if catch_up < 0:
@@ -198,6 +198,9 @@ class RateLoop:
         self._lock = threading.Lock()
         self.timer_slack = False
         """The loop thread's timer slack was set (:data:`TIMER_SLACK_NS`)."""
+        self.phase_ns = round(phase_s * 1e9) if phase_s is not None else None
+        """Deadlines at ``phase + k·period`` of the clock itself (CLOCK_MONOTONIC: machine-wide), so loops of
+        different processes on one machine keep a fixed order within a period; None: from the start."""
 
     def deadline_ns(self, k: int) -> int:
         """Absolute deadline of tick ``k``."""
@@ -209,7 +212,10 @@ class RateLoop:
         Called by the first :meth:`wait` if not before (so by the loop's own thread)."""
         if isinstance(self.clock, SystemClock):
             self.timer_slack = set_timer_slack()
-        self.t0_ns = self.clock.now_ns()
+        now = self.clock.now_ns()
+        if self.phase_ns is not None:
+            now += (self.phase_ns - now) % self.period_ns      # the next deadline on the machine's grid
+        self.t0_ns = now
         self.tick = -1
 
     def wait(self) -> int:

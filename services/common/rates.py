@@ -39,5 +39,16 @@ DRIVER_HZ = 100.0
 """The automatic driver's decisions (its model's reaction time is 0.2–1 s)."""
 
 
+# Phases of the loops on one machine (RateLoop phase_s: deadlines at phase + k·period of CLOCK_MONOTONIC), in the
+# order a driver input travels: the driver publishes at 0 (every 10 ms); the vehicle wakes 1 ms later (so an input
+# waits 0.5 or 2.5 ms for it, not up to 4 ms), steps, publishes; cueing answers in ~0.6 ms; the SYNC comes 1.2 ms
+# after the vehicle's wake-up (the setpoint is there, not just missed). Measured driver → CAN on the rail, p50/p99:
+# 4.3/6.4 ms unphased, 3.5/4.5 ms phased (6.3 ms p99 in a busier run). Across machines the phases are arbitrary
+# and cost nothing.
+DRIVER_PHASE_S = 0.0
+VEHICLE_PHASE_S = 0.001
+SYNC_PHASE_S = 0.0022
+
+
 def cueing_hz(algorithm: str) -> float:
     return CUEING_MPC_HZ if algorithm == "mpc" else CUEING_HZ

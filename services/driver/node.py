@@ -13,6 +13,7 @@ both are in m/s². It is a model of the driver, not a finding (services/driver/m
 
 from __future__ import annotations
 
+from services.common import rates
 from services.common.bus import Node
 from services.common.keys import WORLD_TRAFFIC
 from services.common.loop import RateLoop
@@ -25,7 +26,7 @@ def run_node(node: Node, runner: DriverRunner, rate_hz: float) -> int:
     traffic = node.latest(WORLD_TRAFFIC, WorldTraffic)
     cues = node.latest(node.keys.platform_setpoint, PlatformSetpoint) if runner.params.perception_coupling else None
     pub = node.publisher(node.keys.driver_input, DriverInput, nominal_hz=rate_hz)
-    loop = node.loop = RateLoop(rate_hz)
+    loop = node.loop = RateLoop(rate_hz, phase_s=rates.DRIVER_PHASE_S)
     node.status_extra = lambda: {"steps": runner.steps, "source": "replay" if runner.replay else "auto",
                                  "has_traffic": traffic.count > 0, "has_vehicle": vehicle.count > 0}
     node.ready()

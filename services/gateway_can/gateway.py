@@ -95,8 +95,10 @@ class GatewayOptions:
     boot_timeout: float = 5.0
     extrapolate: float = 0.010
     """[s] a setpoint stream whose newest sample arrived longer ago than this is stale (< the watchdog)."""
-    setpoint_delay: float = 0.005
-    """[s] jitter buffer: setpoints are played out this far behind the newest sample's time."""
+    setpoint_delay: float = 0.003
+    """[s] jitter buffer: setpoints are played out this far behind the newest sample's time. Below the 4 ms spacing
+    of the 250 Hz setpoint streams, so the newest sample is always in play (measured driver → CAN on the rail,
+    p50/p99: 4.3/6.4 ms at 5 ms, 3.6/4.5 ms at 3 ms, the tracking unchanged at 0.064 mm RMS)."""
     home_tolerance: Mapping[str, float] = field(default_factory=lambda: {"rail": 0.002, "seat": math.radians(0.2)})
     """|position − neutral| below which a CSP axis is at neutral [m, rad]."""
     rest_velocity: Mapping[str, float] = field(default_factory=lambda: {"rail": 0.005, "seat": math.radians(0.5)})

@@ -32,6 +32,7 @@ from typing import Any
 import can
 import numpy as np
 
+from services.common import rates
 from services.common.bus import Mailbox, Node
 from services.common.canbus import drain
 from services.common.loop import RateLoop, go_realtime, percentile_stats
@@ -121,7 +122,7 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
     dpub = (node.publisher(keys.driver_input, DriverInput, nominal_hz=o.sync_hz / o.cabin_every)
             if cabin_decoder is not None else None)
     gw.log = node.log.info
-    loop = node.loop = RateLoop(o.sync_hz, catch_up=o.catch_up)
+    loop = node.loop = RateLoop(o.sync_hz, catch_up=o.catch_up, phase_s=rates.SYNC_PHASE_S)
     body_ns = np.zeros(10_000, dtype=np.int64)
     nb = [0]
     wall = np.zeros(256, dtype=np.int64)
@@ -130,7 +131,7 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
     send_errors = [0]
     t_start = time.monotonic()
     bus_mark: list[float] = [t_start, 0, 0]
-    rates = {"frames_per_s": 0.0, "bus_load": 0.0}
+    bus_rates = {"frames_per_s": 0.0, "bus_load": 0.0}
     stamps: dict[str, int] = {}
     latency = EffectLatency()
 
@@ -146,12 +147,12 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
         frames, bits = m.tx_frames + m.rx_frames, m.tx_bits + m.rx_bits
         if now - bus_mark[0] >= 0.5:
             span = now - bus_mark[0]
-            rates["frames_per_s"] = (frames - bus_mark[1]) / span
-            rates["bus_load"] = (bits - bus_mark[2]) / span / bitrate
+            bus_rates["frames_per_s"] = (frames - bus_mark[1]) / span
+            bus_rates["bus_load"] = (bits - bus_mark[2]) / span / bitrate
             bus_mark[:] = [now, frames, bits]
         out.update(latency.figures())
-        out["frames_per_s"] = round(rates["frames_per_s"], 1)
-        out["bus_load"] = round(rates["bus_load"], 4)
+        out["frames_per_s"] = round(bus_rates["frames_per_s"], 1)
+        out["bus_load"] = round(bus_rates["bus_load"], 4)
         if drives is not None:
             out.update({f"drives_{k}": v for k, v in drives.status().items()})
         if wheel is not None:

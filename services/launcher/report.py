@@ -215,7 +215,11 @@ def _verdict_section(up_doc: dict[str, Any]) -> list[str]:
             f"<tr><td>watchdog trips</td><td>{dc.get('watchdog_trips')}</td></tr>"
             f"<tr><td>lost / late SYNCs</td><td>{dc.get('missed_syncs')} / {dc.get('late_syncs')}</td></tr>"
             f"<tr><td>rail tracking RMS [mm]</td><td>{_fmt(track * 1e3 if track is not None else None)}</td></tr>"
-            "</table>")
+            + "".join(f"<tr><td>driver → CAN, {axis} p50 / p99 [ms]</td><td>{_fmt(lat.get(f'{axis}_ms_p50'))} / "
+                      f"{_fmt(lat.get(f'{axis}_ms_p99'))}</td></tr>"
+                      for lat in [dc.get("driver_to_can_ms", {})] for axis in ("rail", "wheel")
+                      if f"{axis}_ms_p50" in lat)
+            + "</table>")
     elif isinstance(dc, str):
         parts.append(f"<p>Drive chain: {html.escape(dc)}.</p>")
     cpu = v.get("cpu_percent") or {}

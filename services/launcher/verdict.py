@@ -83,6 +83,7 @@ def _gateway(s: Status | None) -> dict[str, Any]:
         "cycle_us_p99": e.get("cycle_us_p99"), "bus_load": e.get("bus_load"),
         "driver_to_can_ms": {k.removeprefix("driver_to_can_"): v for k, v in e.items()
                              if k.startswith("driver_to_can_")},
+        "envelope_clamped": {k.removesuffix("_clamped"): v for k, v in e.items() if k.endswith("_clamped")},
     }
 
 

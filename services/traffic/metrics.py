@@ -145,10 +145,10 @@ def headway_metrics(t: npt.ArrayLike, gap: npt.ArrayLike, ego_speed: npt.ArrayLi
         dec = np.isfinite(a) & (a < -p.a_min_mps2)
     var_dec = _weighted_mean_var(-a[dec], dt[dec])[1] if dec.any() else None
 
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):   # a closing speed of 1e-300 m/s: a TTC of inf, not a warning
         closing = v - vl
         ok = np.isfinite(g) & (g > 0) & np.isfinite(closing) & (closing > 0)
-    min_ttc = float(np.min(g[ok] / closing[ok])) if ok.any() else None
+        min_ttc = float(np.min(g[ok] / closing[ok])) if ok.any() else None
 
     return HeadwayMetrics(mean_headway_time_s=mean_ht, sd_headway_time_s=sd_ht, mean_distance_headway_m=mean_dh,
                           var_deceleration=var_dec, min_ttc_s=min_ttc, collisions=collision_count(g),
@@ -177,7 +177,7 @@ class EgoSeries(NamedTuple):
 
     def time_headway(self, p: HeadwayParams = HeadwayParams()) -> FloatArray:
         """``gap / ego_speed`` [s] per sample, NaN without leader or below ``p.v_min_mps`` (undefined there)."""
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             return np.where(np.isfinite(self.gap) & (self.ego_speed > p.v_min_mps), self.gap / self.ego_speed,
                             np.nan)
 

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from services.common import rates
 from services.common.bus import Node
 from services.common.loop import RateLoop, go_realtime
 from services.common.messages import DriverInput, VehicleState
@@ -23,7 +24,7 @@ def run_node(node: Node, runner: VehicleRunner, rate_hz: float, stale_s: float, 
     the process at that SCHED_FIFO priority."""
     inputs = node.latest(node.keys.driver_input, DriverInput)
     pub = node.publisher(node.keys.vehicle_state, VehicleState, nominal_hz=rate_hz)
-    loop = node.loop = RateLoop(rate_hz)
+    loop = node.loop = RateLoop(rate_hz, phase_s=rates.VEHICLE_PHASE_S)
     stale = {"stale": True, "stale_events": 0}
 
     def figures() -> dict[str, float | int | str | bool]:

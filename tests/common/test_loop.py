@@ -196,3 +196,15 @@ def test_set_realtime_says_what_it_did() -> None:
         assert not fifo
     else:
         assert fifo and "mlockall" in why, why
+
+
+def test_a_phased_loop_keeps_its_deadlines_on_the_machine_wide_grid() -> None:
+    """phase_s: deadlines at phase + k·period of the clock itself, whenever the loop starts (so loops of two
+    processes keep their order within a period)."""
+    for start_ns in (0, 1, 12_345_678, 4_000_000, 4_999_999, 5_000_001):
+        clock = FakeClock(start_ns=start_ns)
+        loop = RateLoop(250.0, clock, phase_s=0.001)
+        ticks = [loop.wait() for _ in range(3)]
+        t0 = loop.deadline_ns(0)
+        assert t0 % 4_000_000 == 1_000_000 and start_ns <= t0 < start_ns + 4_000_000, (start_ns, t0)
+        assert ticks == [0, 1, 2] and clock.now_ns() == t0 + 2 * 4_000_000

@@ -161,7 +161,7 @@ def test_running_tracks_the_setpoint_within_the_envelope(chain: DriveChain) -> N
     run(c, 6000, sine, tr)
     assert set(tr.mode) == {"running"}
     assert_within_envelope(tr.target, RAIL)
-    # the envelope follows the played setpoint (jitter buffer: 5 ms behind the newest sample). Once it has clamped
+    # the envelope follows the played setpoint (the jitter buffer plays it setpoint_delay late). Once it has clamped
     # (the sine starts at full speed: a velocity step), its cascade follows the reference with a lag and never
     # snaps back onto it exactly (the feed-forward comes from finite differences): 1.2 mm here, bounded at 2 mm
     taus = np.array([float(c.gateway.taus[(k + 1) & 255]) for k in range(c.master.sync_count - 200,
