@@ -16,7 +16,7 @@ Each cycle:
    a new sample is passed as is; between samples the last one is extrapolated with its own rate for at most
    ``extrapolate`` s (a 500 Hz or jittery stream still gives one setpoint per cycle, which the envelope expects);
    after that ``None``. The envelope's watchdog is shortened by the same horizon, so it trips when the last
-   *received* setpoint is older than ``watchdog_s`` (20 ms), as DESIGN.md says;
+   *received* setpoint is older than ``watchdog_s`` (50 ms, config/gateway.toml), as DESIGN.md says;
 4. gateway mode → per-axis envelope command (safety.step, safety.torque_step) and CiA 402 goal
    (master.DriveControl); the targets and controlwords as RPDOs, then the SYNC: the frames returned.
 

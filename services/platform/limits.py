@@ -34,7 +34,7 @@ class AxisLimits:
     acceleration: float = 0.66 * G
     jerk: float = 60.0
     neutral: float = 0.0
-    watchdog_s: float = 0.020
+    watchdog_s: float = 0.050
     neutral_acceleration: float = 0.1
     neutral_velocity: float = 0.1
     quick_stop_deceleration: float = 0.5 * G
@@ -87,7 +87,7 @@ class TorqueLimits:
 
     max_torque: float = 8.0
     max_rate: float = 400.0
-    watchdog_s: float = 0.020
+    watchdog_s: float = 0.050
 
     def __post_init__(self) -> None:
         for name in ("max_torque", "max_rate", "watchdog_s"):

@@ -163,7 +163,7 @@ def test_cabin_frames_become_driver_input(rig: Rig) -> None:
 
 def test_setpoints_move_the_platform(rig: Rig) -> None:
     """cueing/platform_setpoint over Zenoh reaches the drives: the rail moves towards a 0.1 m setpoint. On a loaded
-    machine the test's publisher can stall past the 20 ms watchdog (the gateway then returns to neutral, as it
+    machine the test's publisher can stall past the 50 ms watchdog (the gateway then returns to neutral, as it
     must): the test resumes and tries again, up to three times."""
     ramp = lambda t: 0.1 * min(t, 1.0)                                       # noqa: E731  0 → 0.1 m in 1 s
     for _ in range(3):

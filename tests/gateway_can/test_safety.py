@@ -129,9 +129,9 @@ def test_watchdog_returns_to_neutral_below_threshold_then_holds(lim: AxisLimits)
         s, x = sf.step(s, None, DT, lim)
         xs.append(x)
         states.append(s)
-        if k == 19:
-            assert s.mode == "track"  # 20 ms is still fresh
-        if k == 20:
+        if k == round(lim.watchdog_s / DT) - 1:
+            assert s.mode == "track"  # the timeout itself is still fresh
+        if k == round(lim.watchdog_s / DT):
             assert s.mode == "neutral" and s.watchdog_trips == 1
         if s.mode == "hold" and abs(s.velocity) < 1e-9:
             break
@@ -255,7 +255,7 @@ def test_config_file_and_errors(tmp_path: Path) -> None:
     assert (rail.soft_min, rail.soft_max, rail.velocity, rail.jerk) == (-0.55, 0.55, 2.0, 60.0)
     assert rail.acceleration == pytest.approx(0.66 * sf.G) and rail.neutral_acceleration == 0.08
     assert seat.soft_max == pytest.approx(math.radians(10)) and seat.neutral_velocity < math.radians(3)
-    assert rail.watchdog_s == seat.watchdog_s == wheel.watchdog_s == 0.020
+    assert rail.watchdog_s == seat.watchdog_s == wheel.watchdog_s == 0.050
     assert isinstance(wheel, TorqueLimits)
     f = tmp_path / "g.toml"
     f.write_text("[rail]\nvelocity_mps = 'fast'\n")
@@ -267,5 +267,5 @@ def test_config_file_and_errors(tmp_path: Path) -> None:
     f.write_text("[rail]\nneutral_acceleration_mps2 = 100.0\n")
     with pytest.raises(ConfigError, match="neutral_acceleration"):
         sf.load_limits(f)
-    f.write_text("[watchdog]\ntimeout_ms = 50\n")
-    assert sf.load_limits(f)[0] == dataclasses.replace(sf.RAIL_LIMITS, watchdog_s=0.05)
+    f.write_text("[watchdog]\ntimeout_ms = 30\n")
+    assert sf.load_limits(f)[0] == dataclasses.replace(sf.RAIL_LIMITS, watchdog_s=0.03)
