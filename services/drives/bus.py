@@ -264,6 +264,9 @@ class DriveBus:
         self._hb_due: dict[int, float] = {}
         self.heartbeat_paused = False
         """No heartbeat is sent while True (a silent node for tests of the master's consumer)."""
+        self.tpdo_muted: set[int] = set()
+        """Node ids whose TPDOs are not sent (a drive that stops answering the SYNC while its heartbeat goes on:
+        for tests of the master's supervision)."""
         self._dispatch()
 
     # --- sending ---------------------------------------------------------------------------------------
@@ -450,7 +453,7 @@ class DriveBus:
                 self._flush_emcy(s)
         send = self.send
         for s in self.slaves:
-            if s.nmt != NMT_OPERATIONAL:
+            if s.nmt != NMT_OPERATIONAL or s.id in self.tpdo_muted:
                 continue
             value = s.value
             for p in s.tpdos:

@@ -79,6 +79,7 @@ import numpy as np
 from services.common import rates
 from services.common.messages import AxisState, DrivesState, EStop, GatewayCommand
 from services.drives import objects as ob
+from services.drives.cia402 import State, state_of_statusword
 from services.gateway_can import kalman, safety
 from services.gateway_can.master import AxisLink, Master, MasterError, state_name
 from services.platform import plant
@@ -473,8 +474,13 @@ class Gateway:
                 ctl.set_goal("disabled")
         else:
             ctl.set_goal("disabled")
-        if mode == "homing" and not ctl.enabled and ctl.goal == "enabled" and not self._at_rest(a):
-            ctl.set_goal("disabled")          # the neutral check: never enable an axis that is moving
+        # the neutral check: never enable an axis that is moving. Judged on the newest statusword: on the one before
+        # (ctl.enabled), a drive that had just become enabled was switched off again when its velocity noise
+        # crossed the rest threshold, and then re-enabled in running without the check
+        newest = state_of_statusword(fb.statusword) if fb is not None else None
+        if mode == "homing" and newest is not State.OPERATION_ENABLED and ctl.goal == "enabled" \
+                and not self._at_rest(a):
+            ctl.set_goal("disabled")
         cw = ctl.step(fb.statusword if fb is not None else None, now)
         enabled = ctl.enabled
         actual = fb.position if fb is not None else 0.0

@@ -75,6 +75,8 @@ SYNC_COB_ID = 0x80
 SYNC_COUNTER_OVERFLOW = 240   # CiA 301 0x1019: the SYNC carries a counter 1..240
 _NO_VELOCITY = -(1 << 40)
 NMT_BOOTUP = 0
+NMT_OPERATIONAL = 0x05
+NMT_NAMES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
 
 # Controlword *commands* (IEC 61800-7-201 controlword table), built from the bits of objects.py
 CMD_DISABLE_VOLTAGE = 0x00
@@ -137,10 +139,14 @@ class DriveControl:
         self._reset = False
         self._step_key: tuple[State | None, int] | None = None
         self._step_t = 0.0
+        self._held = False
+        """Operation enabled was reached under the goal 'enabled' and not left since."""
 
     def set_goal(self, goal: str) -> None:
         if goal not in ("enabled", "disabled", "quick_stop"):
             raise ValueError(f"invalid drive goal {goal!r}")
+        if goal != self.goal:
+            self._held = False
         self.goal = goal
 
     def reset(self) -> None:
@@ -148,6 +154,7 @@ class DriveControl:
         self.fault = ""
         self._reset = True
         self._step_key = None
+        self._held = False
 
     @property
     def enabled(self) -> bool:
@@ -158,6 +165,7 @@ class DriveControl:
         s = state_of_statusword(statusword) if statusword is not None else None
         self.state = s
         if s in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            self._held = False         # a drive fault is reported as such, not as a drop-out
             if self._reset and s is State.FAULT_REACTION_ACTIVE:
                 self.controlword = CMD_DISABLE_VOLTAGE     # reset asked for: wait for the reaction to end in Fault
                 return self.controlword
@@ -178,7 +186,19 @@ class DriveControl:
         if self.goal == "disabled":
             self.controlword = CMD_SHUTDOWN if s is not State.QUICK_STOP_ACTIVE else CMD_QUICK_STOP
             return self.controlword
-        # goal 'enabled': one step of the sequence; time each step from when its command was first sent
+        # goal 'enabled': a drive that leaves Operation enabled by itself (not in Fault: e.g. it lost its NMT state,
+        # or its own logic switched it off) is a fault, never re-enabled behind the gateway's back: the neutral
+        # check and the homing come first (reset)
+        if s is State.OPERATION_ENABLED:
+            self._held = True
+        elif self._held:
+            self._held = False
+            if not self.fault:
+                self.fault = f"dropped out of operation enabled (now {state_name(s)})"
+        if self.fault:
+            self.controlword = CMD_DISABLE_VOLTAGE
+            return self.controlword
+        # one step of the sequence; time each step from when its command was first sent
         cw = CMD_DISABLE_VOLTAGE if s is None or s is State.NOT_READY_TO_SWITCH_ON else self.NEXT[s]
         key = (s, cw)
         if s is State.OPERATION_ENABLED:
@@ -229,6 +249,8 @@ class AxisLink:
     heartbeat_t: float = -math.inf
     """Monotonic time of the last heartbeat (or boot-up)."""
     nmt_state: int = -1
+    operational_seen: bool = False
+    """A heartbeat said Operational since the NMT start (from then on any other state is a fault)."""
     booted: threading.Event = field(default_factory=threading.Event)
     fault: str = ""
     """Communication fault (heartbeat lost, EMCY, reboot, SDO failure); empty when healthy."""
@@ -251,6 +273,10 @@ class AxisLink:
     def feedback_sync(self) -> int:
         """Number of the SYNC the newest sample taken answers (−1 before any)."""
         return self.first_sync + self.samples - 1 if self.samples else -1
+
+    def newest_answer(self) -> int:
+        """Number of the SYNC the newest sample received answers, taken or not (first_sync − 1 before any)."""
+        return self.first_sync + self.samples + len(self._pending) - 1
 
     def take_samples(self) -> list[tuple[float, float | None, float]]:
         """(position, velocity or None, torque) in SI of every TPDO1 received since the last call, oldest first.
@@ -296,9 +322,18 @@ class MasterConfig:
     step_timeout: float = 0.5
     """Time allowed for each step of the enable sequence [s]."""
 
+    feedback_timeout: float | None = None
+    """[s] an axis whose newest TPDO answers a SYNC older than this is a fault (None: the heartbeat timeout, so
+    an emulated drive in another process on a loaded machine is judged as its heartbeat is)."""
+
     @property
     def heartbeat_timeout(self) -> float:
         return self.heartbeat_factor * self.heartbeat_ms / 1000.0
+
+    @property
+    def feedback_timeout_cycles(self) -> int:
+        t = self.feedback_timeout if self.feedback_timeout is not None else self.heartbeat_timeout
+        return max(3, math.ceil(t * 1e6 / self.cycle_us))
 
 
 class Master:
@@ -351,6 +386,8 @@ class Master:
                 self._fault(link, "node rebooted (boot-up message while running)")
                 link.configured = False
                 link.needs_boot = True
+            if state == NMT_OPERATIONAL and link.configured:
+                link.operational_seen = True
             link.nmt_state = state
             link.booted.set()
         return cb
@@ -514,6 +551,7 @@ class Master:
                 bits += frame_bits(2)
                 link.first_sync = self.sync_count + 1
                 link.samples = 0
+                link.operational_seen = False
                 link._pending = []
                 link.configured = True
         for name, (cw, target) in commands.items():
@@ -533,15 +571,31 @@ class Master:
         return frames
 
     def check_heartbeats(self, now: float | None = None) -> None:
-        """Mark configured axes whose heartbeat is older than the consumer timeout as faulted."""
+        """Supervise every configured drive, not only its heartbeat: a heartbeat older than the consumer timeout,
+        an NMT state other than Operational in its heartbeat (after it once said Operational), or TPDOs that stopped
+        answering the SYNC (the newest one older than ``feedback_timeout_cycles``) is a fault with its reason, and
+        the node is re-booted by the next reset (one NMT frame from anyone on the bus takes a drive out of
+        Operational: its PDOs stop while its heartbeat goes on)."""
         t = self.clock() if now is None else now
         limit = self.cfg.heartbeat_timeout
+        lag_max = self.cfg.feedback_timeout_cycles
         for link in self.links.values():
-            if link.configured and not link.needs_boot and t - link.heartbeat_t > limit:
+            if not link.configured or link.needs_boot:
+                continue
+            nid = link.node_id
+            lag = self.sync_count - link.newest_answer()
+            if t - link.heartbeat_t > limit:
                 link.needs_boot = True
                 silent = (t - link.heartbeat_t) * 1e3
-                self._fault(link, f"heartbeat lost: node {link.node_id} silent for {silent:.0f} ms "
+                self._fault(link, f"heartbeat lost: node {nid} silent for {silent:.0f} ms "
                                   f"(> {limit * 1e3:.0f} ms)")
+            elif link.operational_seen and link.nmt_state != NMT_OPERATIONAL:
+                link.needs_boot = True
+                state = NMT_NAMES.get(link.nmt_state, f"0x{link.nmt_state:02X}")
+                self._fault(link, f"node {nid} left Operational: its heartbeat says {state}")
+            elif lag > lag_max:
+                link.needs_boot = True
+                self._fault(link, f"no feedback from node {nid} for {lag} SYNCs (> {lag_max})")
 
     def close(self) -> None:
         """Mark every axis unconfigured (the bus stays open: its owner shuts it down)."""

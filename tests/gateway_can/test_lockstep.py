@@ -11,6 +11,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Iterator
 
+import can
 import numpy as np
 import pytest
 
@@ -436,3 +437,46 @@ def test_the_wheel_loop_beside_the_master_sends_its_torque_in_the_same_cycle(cha
     # out of running the loop is not stepped: its torque ramps to 0, and so does the wheel's command
     assert c.gateway.mode == "hold" and loop.runner.feedback_stale
     assert loop.runner.torque == 0.0 and c.gateway.axes["wheel"].target == 0.0
+
+
+def test_an_nmt_frame_from_anyone_on_the_bus_is_a_fault_and_reset_reboots_the_drives(chain: DriveChain) -> None:
+    """Issue 13, hole 1: "enter pre-operational" to every node (CAN id 0x000) from another sender on the bus stops
+    the drives' PDOs while their heartbeats go on; the gateway sees it in the heartbeat's NMT state."""
+    c = chain
+    run(c, 100, until=lambda: all(link.operational_seen for link in c.master.links.values()))
+    c.gw_bus.send(can.Message(arbitration_id=0x000, data=bytes([0x80, 0]), is_extended_id=False))
+    n = run(c, 1000, until=lambda: c.gateway.mode == "fault")
+    assert n <= MasterConfig().heartbeat_ms / 1000 / DT + 2        # by the next heartbeat of each node
+    assert "left Operational: its heartbeat says pre-operational" in c.gateway.fault
+    run(c, 50)
+    assert all(link.needs_boot for link in c.master.links.values())
+    command(c, "reset", 1)
+    run(c, 20_000, until=lambda: c.gateway.mode == "running")
+    run(c, 100, until=lambda: all(link.operational_seen for link in c.master.links.values()))
+    assert not c.gateway.fault and c.gateway.mode == "running"
+
+
+def test_a_drive_that_stops_answering_the_sync_is_a_fault_within_the_feedback_timeout(chain: DriveChain) -> None:
+    c = chain
+    c.drives.tpdo_muted.add(ob.NODE_IDS["seat"])
+    n = run(c, 1000, until=lambda: c.gateway.mode == "fault")
+    lag_max = c.master.cfg.feedback_timeout_cycles
+    assert lag_max < n <= lag_max + 2, (n, lag_max)
+    assert c.gateway.fault == f"seat: no feedback from node 2 for {lag_max + 1} SYNCs (> {lag_max})"
+    assert c.gateway.axes["rail"].link.fault == ""                  # the others are healthy: led to neutral
+    c.drives.tpdo_muted.clear()
+    command(c, "reset", 1)
+    run(c, 20_000, until=lambda: c.gateway.mode == "running")
+
+
+def test_a_drive_that_drops_out_of_operation_enabled_is_a_fault_not_re_enabled(chain: DriveChain) -> None:
+    c = chain
+    c.axes["rail"].set_controlword(0x00)                            # disable voltage, behind the gateway's back
+    n = run(c, 100, until=lambda: c.gateway.mode == "fault")
+    assert n <= 3
+    assert c.gateway.fault == "rail: dropped out of operation enabled (now switch_on_disabled)"
+    run(c, 200)
+    rail = c.master.links["rail"].control
+    assert not rail.enabled                                         # not re-enabled by the gateway on its own
+    command(c, "reset", 1)
+    run(c, 20_000, until=lambda: c.gateway.mode == "running")
