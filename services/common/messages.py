@@ -321,7 +321,9 @@ class DrivesState(Message, kw_only=True):
     estop: bool = False
     """True while an e-stop is latched (acknowledges ``safety/estop``: senders repeat it until they see this)."""
     command_seq: int = 0
-    """``seq`` of the last ``gateway_can/command`` carried out (acknowledgement for its sender)."""
+    """``seq`` of the last ``gateway_can/command`` answered (acknowledgement for its sender)."""
+    command_refused: str = ""
+    """Why that command was not carried out (e.g. 'resume refused in mode fault'); empty when it was."""
 
 
 class EStop(Message, kw_only=True):

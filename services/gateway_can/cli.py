@@ -122,7 +122,11 @@ def command_main(argv: Sequence[str] | None, prog: str) -> int:
                 print(f"{prog}: no acknowledgement of {args.command} (seq {seq}) from the gateway within "
                       f"{args.timeout:g} s (is minisim-gateway-can running on this cabin?)", file=sys.stderr)
                 return 1
-            print(f"{args.command} acknowledged (seq {seq}); gateway mode {state.mode}"
+            if state.command_refused:
+                print(f"{prog}: {args.command} (seq {seq}) refused by the gateway: {state.command_refused}",
+                      file=sys.stderr)
+                return 1
+            print(f"{args.command} carried out (seq {seq}); gateway mode {state.mode}"
                   + (f", fault: {state.fault}" if state.fault else ""))
             return 0
 

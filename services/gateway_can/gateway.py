@@ -331,6 +331,8 @@ class Gateway:
         self.estop_active = False
         self.estop_reason = ""
         self.command_seq = 0
+        self.command_refused = ""
+        """Why the command ``command_seq`` was not carried out; empty when it was (drives/state carries it)."""
         self.last_command = ""
         self.note = ""
         self._done: collections.deque[int] = collections.deque(maxlen=256)
@@ -422,7 +424,9 @@ class Gateway:
                     a.effect_stamp = e
                     self.effects.append((a.name, e))
         self.taus[m.sync_count + 1 & 255] = self._clock()
-        if self.mode == "running" and any(a.env.mode == "neutral" for a in self._csp() if not a.armed):
+        # an envelope that left track (watchdog, non-finite setpoint) is the gateway's mode too: an axis already at
+        # neutral goes straight to hold, which once left drives/state saying running
+        if self.mode == "running" and any(a.env.mode in ("neutral", "hold") for a in self._csp() if not a.armed):
             self.mode = "neutral"
             self.watchdog_trips += 1
             self.note = "watchdog: setpoint stale or non-finite"
@@ -610,11 +614,12 @@ class Gateway:
             return
         self._done.append(c.seq)
         self.command_seq = c.seq
+        self.command_refused = ""
         self.last_command = f"{c.command} (seq {c.seq}{': ' + c.reason if c.reason else ''})"
         self.log(f"command {self.last_command} in mode {self.mode}")
         if c.command == "reset":
             if self.estop_active:
-                self.note = "reset refused: the e-stop is still active"
+                self.note = self.command_refused = "reset refused: the e-stop is still active"
                 return
             self.estop = False
             self.note = ""
@@ -625,14 +630,14 @@ class Gateway:
                 for a in self._csp():
                     a.armed = False
             else:
-                self.note = f"{c.command} ignored in mode {self.mode}"
+                self.note = self.command_refused = f"{c.command} refused in mode {self.mode}"
         elif c.command == "resume":
             if self.mode in ("neutral", "hold"):
                 self.mode = "running"
                 for a in self._csp():
                     a.armed = True
             else:
-                self.note = f"resume ignored in mode {self.mode}"
+                self.note = self.command_refused = f"resume refused in mode {self.mode}"
 
     def _reset(self) -> None:
         reboot = []
@@ -687,7 +692,7 @@ class Gateway:
         sync = rail.fb_cycle if rail is not None and rail.fb_cycle >= 0 else self.master.sync_count
         return DrivesState(t=t, stamp_ns=stamp_ns, axes=axes, mode=self.mode, fault=self.fault,
                            sync_count=sync, missed_syncs=missed, estop=self.estop,
-                           command_seq=self.command_seq)
+                           command_seq=self.command_seq, command_refused=self.command_refused)
 
     def figures(self) -> dict[str, float | int | str | bool]:
         out: dict[str, float | int | str | bool] = {

@@ -189,14 +189,17 @@ def test_estop_quick_stop_latched_until_release_and_reset(rig: Rig) -> None:
     m = rig.wait(lambda m: m.estop and m.mode == "quick_stop", WAIT)
     m = rig.wait(lambda m: m.axes[0].state == "switch_on_disabled", WAIT)
     assert m.mode == "quick_stop" and m.estop
-    # a reset while the e-stop is pressed is acknowledged but not carried out
+    # a reset while the e-stop is pressed is answered as refused, with the reason; the CLI exits 1 and says it
     rig.command("reset")
     assert rig.last.mode == "quick_stop" and rig.last.estop
+    assert rig.last.command_refused == "reset refused: the e-stop is still active"
+    res = rig.cli("command", "reset")
+    assert res.returncode == 1 and "refused by the gateway: reset refused: the e-stop is still active" in res.stderr
     res = rig.cli("estop", "--release")
     assert res.returncode == 0, res.stderr
     assert rig.last.estop                                              # still latched
     res = rig.cli("command", "reset")
-    assert res.returncode == 0 and "acknowledged" in res.stdout, res.stderr
+    assert res.returncode == 0 and "carried out" in res.stdout, res.stderr
     rig.wait(lambda m: m.mode == "running" and not m.estop, WAIT)
 
 

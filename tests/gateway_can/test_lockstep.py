@@ -480,3 +480,28 @@ def test_a_drive_that_drops_out_of_operation_enabled_is_a_fault_not_re_enabled(c
     assert not rail.enabled                                         # not re-enabled by the gateway on its own
     command(c, "reset", 1)
     run(c, 20_000, until=lambda: c.gateway.mode == "running")
+
+
+def test_a_watchdog_trip_at_neutral_is_the_gateway_mode_too_and_a_refused_command_says_why(chain: DriveChain) -> None:
+    """Issue 13, hole 2: with the rail already at neutral the envelope goes straight to hold on a trip; the mode
+    follows it (it stayed 'running'); a command that is not carried out is answered as refused."""
+    c = chain
+    still = Setpoint(lambda t: 0.0)                    # tracking, at neutral
+    run(c, 200, still)
+    assert not c.gateway.axes["rail"].armed and c.gateway.axes["rail"].env.mode == "track"
+    n = run(c, 1000, until=lambda: c.gateway.mode != "running")   # the setpoints stop
+    assert n == pytest.approx(RAIL.watchdog_s / DT, abs=2)
+    assert c.gateway.mode in ("neutral", "hold") and c.gateway.watchdog_trips == 1
+    run(c, 100)
+    assert c.gateway.mode == "hold" and c.gateway.drives_state(0.0, 0).mode == "hold"
+    command(c, "hold", 7)
+    run(c, 1)
+    assert c.gateway.drives_state(0.0, 0).command_refused == ""       # carried out (already holding)
+    command(c, "resume", 8)
+    run(c, 1, still)
+    ds = c.gateway.drives_state(0.0, 0)
+    assert ds.command_seq == 8 and ds.command_refused == "" and c.gateway.mode == "running"
+    command(c, "resume", 9)                                            # again, now running: refused, with why
+    run(c, 1, still)
+    ds = c.gateway.drives_state(0.0, 0)
+    assert ds.command_seq == 9 and ds.command_refused == "resume refused in mode running"
