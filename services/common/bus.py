@@ -321,6 +321,11 @@ class Mailbox(Subscription, Generic[M]):
                 self._counter.ok()
         return self._last
 
+    def reject(self, reason: str) -> bool:
+        """Count a valid-looking message the node could not use (its core raised on it) as a drop; True the first
+        time, so the caller logs it once."""
+        return self._counter.bad(reason)
+
     def age_s(self) -> float:
         """Seconds since the newest valid message arrived (inf if none yet)."""
         return time.monotonic() - self._last_mono if self._last is not None else float("inf")

@@ -36,7 +36,15 @@ from services.common.physics import G
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 """A normalised quantity in [0, 1] (pedal travel)."""
 
-NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+PHYS_LIMIT = 1e7
+"""Bound of every float of a message at decode: generous for any SI quantity of a cabin (10 000 km, 116 days of
+simulation, 10⁷ m/s²), small enough that no arithmetic on it overflows (``{"t": 1e308}`` once passed decoding and
+killed cueing and seat with an OverflowError)."""
+
+Phys = Annotated[float, msgspec.Meta(ge=-PHYS_LIMIT, le=PHYS_LIMIT)]
+"""A finite physical quantity, |x| ≤ PHYS_LIMIT."""
+
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=PHYS_LIMIT)]
 
 
 def _float_fields(cls: type) -> tuple[tuple[str, str], ...]:
@@ -48,7 +56,7 @@ def _float_fields(cls: type) -> tuple[tuple[str, str], ...]:
         if typing.get_origin(tp) is Annotated:
             tp = typing.get_args(tp)[0]
         origin = typing.get_origin(tp)
-        args = typing.get_args(tp)
+        args = tuple(typing.get_args(a)[0] if typing.get_origin(a) is Annotated else a for a in typing.get_args(tp))
         if tp is float:
             out.append((name, "f"))
         elif origin in (typing.Union, types.UnionType) and float in args:
@@ -126,7 +134,7 @@ def _check_finite(obj: object) -> None:
 class Message(msgspec.Struct, kw_only=True):
     """Base of every bus message: a time stamp pair and finiteness checking of float fields."""
 
-    t: float = 0.0
+    t: Phys = 0.0
     """Simulation time of the sample [s]."""
     stamp_ns: int = 0
     """Publisher wall clock when published [ns since the Unix epoch]."""
@@ -156,7 +164,7 @@ class DriverInput(Message, kw_only=True):
     """Clutch pedal travel, 0 released (engaged) … 1 fully down (disengaged) [-]."""
     gear: Annotated[int, msgspec.Meta(ge=-1, le=8)] = 0
     """Selected gear: -1 reverse, 0 neutral, 1… forward (automatic mode: any gear >= 1 means drive)."""
-    steer: float = 0.0
+    steer: Phys = 0.0
     """Steering-wheel angle, positive to the left (counter-clockwise) [rad]."""
     buttons: int = 0
     """Bit field of cabin buttons (bit 0 horn, bit 1 start, bit 2 indicator left, bit 3 indicator right)."""
@@ -170,37 +178,37 @@ class DriverInput(Message, kw_only=True):
 class VehicleState(Message, kw_only=True):
     """State of the simulated car (``minisim/<cabin>/vehicle/state``), published at 250 Hz (integrated at 1 kHz)."""
 
-    x: float = 0.0
+    x: Phys = 0.0
     """Centre of gravity, world frame [m]."""
-    y: float = 0.0
+    y: Phys = 0.0
     """Centre of gravity, world frame [m]."""
-    z: float = 0.0
+    z: Phys = 0.0
     """Centre of gravity height above the road reference, world frame [m]."""
-    yaw: float = 0.0
+    yaw: Phys = 0.0
     """Heading, counter-clockwise from world +x [rad]."""
-    pitch: float = 0.0
+    pitch: Phys = 0.0
     """Sprung-mass pitch, nose down positive (ISO 8855) [rad]."""
-    roll: float = 0.0
+    roll: Phys = 0.0
     """Sprung-mass roll, right side down positive [rad]."""
-    vx: float = 0.0
+    vx: Phys = 0.0
     """Longitudinal velocity, vehicle frame [m/s]."""
-    vy: float = 0.0
+    vy: Phys = 0.0
     """Lateral velocity, vehicle frame [m/s]."""
-    yaw_rate: float = 0.0
+    yaw_rate: Phys = 0.0
     """[rad/s]"""
-    pitch_rate: float = 0.0
+    pitch_rate: Phys = 0.0
     """[rad/s]"""
-    roll_rate: float = 0.0
+    roll_rate: Phys = 0.0
     """[rad/s]"""
-    ax: float = 0.0
+    ax: Phys = 0.0
     """Longitudinal acceleration of the centre of gravity, vehicle frame [m/s²]."""
-    ay: float = 0.0
+    ay: Phys = 0.0
     """Lateral acceleration of the centre of gravity, vehicle frame [m/s²]."""
     speed: NonNegative = 0.0
     """Magnitude of the horizontal velocity [m/s]."""
-    head_specific_force: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, G])
+    head_specific_force: list[Phys] = msgspec.field(default_factory=lambda: [0.0, 0.0, G])
     """Specific force (acceleration minus gravity) at the driver's head, vehicle frame, x/y/z [m/s²]."""
-    head_angular_velocity: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    head_angular_velocity: list[Phys] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
     """Angular velocity of the cabin at the driver's head, vehicle frame, roll/pitch/yaw rates [rad/s]."""
     engine_rpm: NonNegative = 0.0
     """Engine speed [rev/min]."""
@@ -210,13 +218,13 @@ class VehicleState(Message, kw_only=True):
     """'locked', 'slipping' or 'open'."""
     stalled: bool = False
     """The engine has stalled (below its minimum speed)."""
-    wheel_speeds: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
+    wheel_speeds: list[Phys] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     """Wheel angular speeds FL, FR, RL, RR [rad/s]."""
-    aligning_torque: float = 0.0
+    aligning_torque: Phys = 0.0
     """Front-axle self-aligning moment about the steering axis [N·m]."""
-    steer: float = 0.0
+    steer: Phys = 0.0
     """Steering-wheel angle actually applied [rad]."""
-    road_wheel_angle: float = 0.0
+    road_wheel_angle: Phys = 0.0
     """Mean front road-wheel steer angle [rad]."""
     lane: str = ""
     """Lane id in the traffic network, when known."""
@@ -231,15 +239,15 @@ class VehicleState(Message, kw_only=True):
 class PlatformSetpoint(Message, kw_only=True):
     """Motion cueing output for the rail (``minisim/<cabin>/cueing/platform_setpoint``)."""
 
-    position: float = 0.0
+    position: Phys = 0.0
     """Rail position from neutral, forward positive [m]."""
-    velocity: float = 0.0
+    velocity: Phys = 0.0
     """[m/s]"""
-    acceleration: float = 0.0
+    acceleration: Phys = 0.0
     """[m/s²]"""
-    tilt: float = 0.0
+    tilt: Phys = 0.0
     """Tilt-coordination pitch angle, nose up positive [rad] (0 when the platform has no pitch DOF)."""
-    tilt_rate: float = 0.0
+    tilt_rate: Phys = 0.0
     """[rad/s]"""
     algorithm: str = "classical"
     """Cueing algorithm that produced it."""
@@ -251,11 +259,11 @@ class PlatformSetpoint(Message, kw_only=True):
 class SeatSetpoint(Message, kw_only=True):
     """Seat or seat-back tilt setpoint (``minisim/<cabin>/seat/setpoint``)."""
 
-    angle: float = 0.0
+    angle: Phys = 0.0
     """Tilt angle from neutral, backwards positive [rad]."""
-    rate: float = 0.0
+    rate: Phys = 0.0
     """[rad/s]"""
-    acceleration: float = 0.0
+    acceleration: Phys = 0.0
     """[rad/s²]"""
     part: str = "seat"
     """'seat' (whole seat) or 'back' (seat back only)."""
@@ -267,7 +275,7 @@ class SeatSetpoint(Message, kw_only=True):
 class HapticsTorque(Message, kw_only=True):
     """Torque command for the steering-wheel motor (``minisim/<cabin>/haptics/torque``)."""
 
-    torque: float = 0.0
+    torque: Phys = 0.0
     """Wheel motor torque, positive counter-clockwise (to the left) [N·m]."""
     injected_damping: NonNegative = 0.0
     """Damping the passivity controller added in this step [N·m·s/rad]."""
@@ -286,17 +294,17 @@ class AxisState(Part, kw_only=True):
     """'rail', 'seat' or 'wheel'."""
     node_id: int = 0
     """CANopen node id of the drive."""
-    position: float = 0.0
+    position: Phys = 0.0
     """Kalman-filtered position."""
-    velocity: float = 0.0
+    velocity: Phys = 0.0
     """Kalman-filtered velocity."""
-    acceleration: float = 0.0
+    acceleration: Phys = 0.0
     """Kalman-filtered acceleration."""
-    torque: float = 0.0
+    torque: Phys = 0.0
     """Measured motor torque [N·m]."""
-    raw_position: float = 0.0
+    raw_position: Phys = 0.0
     """Encoder position, unfiltered."""
-    raw_velocity: float = 0.0
+    raw_velocity: Phys = 0.0
     """Tachometer velocity, unfiltered."""
     state: str = "unknown"
     """CiA 402 state name, e.g. 'operation_enabled', 'fault'."""
@@ -358,17 +366,17 @@ class TrafficVehicle(Part, kw_only=True):
     """SUMO vehicle id."""
     type: str = "passenger"
     """SUMO vehicle type id."""
-    x: float = 0.0
+    x: Phys = 0.0
     """[m]"""
-    y: float = 0.0
+    y: Phys = 0.0
     """[m]"""
-    z: float = 0.0
+    z: Phys = 0.0
     """[m]"""
-    yaw: float = 0.0
+    yaw: Phys = 0.0
     """Heading, counter-clockwise from world +x [rad] (not SUMO's navigational angle)."""
-    speed: float = 0.0
+    speed: Phys = 0.0
     """[m/s]"""
-    acceleration: float = 0.0
+    acceleration: Phys = 0.0
     """Longitudinal acceleration [m/s²]."""
     length: NonNegative = 4.5
     """[m]"""
@@ -389,11 +397,11 @@ class EgoHeadway(Part, kw_only=True):
     """SUMO id of the ego vehicle."""
     leader_id: str = ""
     """Empty when there is no leader in range."""
-    gap: float | None = None
+    gap: Phys | None = None
     """Bumper-to-bumper distance to the leader [m]."""
-    time_headway: float | None = None
+    time_headway: Phys | None = None
     """gap / ego speed [s]; None at standstill or without a leader."""
-    ttc: float | None = None
+    ttc: Phys | None = None
     """Time to collision gap / closing speed [s]; None when not closing."""
 
 
@@ -415,9 +423,9 @@ class LaneShape(Part, kw_only=True):
     """SUMO lane id."""
     width: NonNegative = 3.2
     """[m]"""
-    xs: list[float] = msgspec.field(default_factory=list)
+    xs: list[Phys] = msgspec.field(default_factory=list)
     """Centre-line x coordinates, world frame [m]."""
-    ys: list[float] = msgspec.field(default_factory=list)
+    ys: list[Phys] = msgspec.field(default_factory=list)
     """Centre-line y coordinates, world frame [m]."""
 
 
@@ -430,11 +438,11 @@ class RoadGeometry(Message, kw_only=True):
     """Every lane with its centre line."""
     spawn_lane: str = ""
     """Lane the ego starts on."""
-    spawn_x: float = 0.0
+    spawn_x: Phys = 0.0
     """Ego spawn pose, centre of gravity, world frame [m]."""
-    spawn_y: float = 0.0
+    spawn_y: Phys = 0.0
     """[m]"""
-    spawn_yaw: float = 0.0
+    spawn_yaw: Phys = 0.0
     """Heading, counter-clockwise from world +x [rad]."""
 
 

@@ -34,7 +34,12 @@ def run_node(node: Node, runner: CueingRunner, stale_s: float = 0.5, realtime: i
         if vs is None:
             continue
         last_count = inbox.count
-        sp = runner.feed(vs.t, vs.head_specific_force[0])
+        try:
+            sp = runner.feed(vs.t, vs.head_specific_force[0])
+        except Exception as exc:        # one sample the core cannot take must not stop the node
+            if inbox.reject(f"cueing step failed: {type(exc).__name__}: {exc}"):
+                node.log.warning("dropping a vehicle/state the cueing cannot step: %s: %s", type(exc).__name__, exc)
+            continue
         if sp is not None:
             sp.input_stamp_ns = vs.input_stamp_ns
             pub.put(sp)

@@ -130,6 +130,40 @@ def _table(doc: dict[str, Any], name: str, keys: dict[str, tuple[str, float]], p
     return {keys[k][0]: _number(v, f"{p}:[{name}].{k}") * keys[k][1] for k, v in table.items()}
 
 
+END_STOP_MARGIN = 0.05
+"""The soft limits must stay this fraction of the end stop inside it (rail ±0.57 m of ±0.60 m, seat ±11.4° of
+±12°): the envelope's last millimetres of braking land before the hard stop, never on it."""
+
+
+def check_against_platform(limits: tuple[AxisLimits, AxisLimits, TorqueLimits], platform: Any) -> None:
+    """Refuse limits the hardware cannot honour (ValueError naming the axis and the bound): soft limits inside the
+    end stops with :data:`END_STOP_MARGIN`, the rail's velocity below its no-load speed at the bus voltage and its
+    acceleration below what the peak current gives the moving mass (eqs. 1–13 of the platform model), the wheel's
+    torque below its motor's peak. (A limits file with the soft limits at ±50 m against ±0.6 m end stops was once
+    accepted.)"""
+    rail, seat, wheel = limits
+    prail, pseat, pwheel = platform
+    for name, lim, p in (("rail", rail, prail), ("seat", seat, pseat)):
+        bound = (1.0 - END_STOP_MARGIN) * p.end_stop
+        if max(abs(lim.soft_min), abs(lim.soft_max)) > bound + 1e-12:
+            raise ValueError(f"[{name}] soft limits [{lim.soft_min:g}, {lim.soft_max:g}] reach beyond "
+                             f"{bound:g} ({1 - END_STOP_MARGIN:g} of the end stops at ±{p.end_stop:g})")
+    ratio = 2.0 * math.pi * prail.N / prail.p            # motor rad per metre of cabin travel
+    v_max = prail.bus_voltage / (prail.k_e * ratio)
+    if rail.velocity > v_max:
+        raise ValueError(f"[rail] velocity {rail.velocity:g} m/s is more than the drive's no-load speed at its bus "
+                         f"voltage, {v_max:.3g} m/s")
+    force = prail.k_t * prail.current_peak * ratio * prail.eta
+    mass = prail.M + (prail.J_a + prail.J_s) * ratio * ratio
+    a_max = force / mass
+    if rail.acceleration > a_max:
+        raise ValueError(f"[rail] acceleration {rail.acceleration / G:.3g} g is more than the peak current gives the "
+                         f"moving mass, {a_max / G:.3g} g")
+    t_max = pwheel.k_t * pwheel.current_peak * getattr(pwheel, "N", 1.0)
+    if wheel.max_torque > t_max:
+        raise ValueError(f"[wheel] max torque {wheel.max_torque:g} N·m is more than the motor's peak, {t_max:.3g} N·m")
+
+
 def load_limits(path: str | Path | None = None) -> tuple[AxisLimits, AxisLimits, TorqueLimits]:
     """(rail, seat, wheel) limits of ``config/gateway.toml`` (or ``path``), SI; errors name the field.
 
@@ -152,4 +186,11 @@ def load_limits(path: str | Path | None = None) -> tuple[AxisLimits, AxisLimits,
             out.append(dataclasses.replace(b, **vals))
         except ValueError as exc:
             raise ConfigError(f"{p}:[{name}]: {exc}") from None
-    return out[0], out[1], out[2]
+    limits = (out[0], out[1], out[2])
+    from services.platform import plant  # here: plant's module loads numpy, the limits alone do not need it
+
+    try:
+        check_against_platform(limits, plant.load_platform())
+    except ValueError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    return limits

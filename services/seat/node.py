@@ -38,7 +38,12 @@ def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5, realtime: int
         last_count = inbox.count
         sp_rail = rail.get()
         a_p = sp_rail.acceleration if sp_rail is not None and rail.age_s() <= stale_s else 0.0
-        sp = runner.feed(vs.t, vs.head_specific_force[0], a_p)
+        try:
+            sp = runner.feed(vs.t, vs.head_specific_force[0], a_p)
+        except Exception as exc:        # one sample the core cannot take must not stop the node
+            if inbox.reject(f"seat step failed: {type(exc).__name__}: {exc}"):
+                node.log.warning("dropping a vehicle/state the seat cannot step: %s: %s", type(exc).__name__, exc)
+            continue
         if sp is not None:
             sp.input_stamp_ns = vs.input_stamp_ns
             pub.put(sp)

@@ -56,3 +56,41 @@ def test_node_turns_vehicle_states_into_setpoints(procs: list[Proc]) -> None:
     assert brake and min(m.acceleration for m in brake) < -0.5          # the onset is cued, with its sign
     assert all(abs(m.position) <= 0.30 + 1e-9 for m in got)             # L-Off limits in force
     assert all(m.algorithm == "classical" for m in got)
+
+
+@pytest.mark.parametrize("service,out_key", [("cueing", "platform_setpoint"), ("seat", "seat_setpoint")])
+def test_hostile_vehicle_states_are_dropped_and_counted_and_the_node_keeps_working(
+        procs: list[Proc], service: str, out_key: str) -> None:
+    """Issue 13, hole 3: ``{"t": 1e308}`` on vehicle/state once killed cueing and seat (OverflowError). Now it is
+    refused at decode (every float of a message is bounded), counted, and the next valid sample is stepped."""
+    from services.common.bus import query_status
+    from services.common.messages import SeatSetpoint
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    p = Proc([sys.executable, "-m", f"services.{service}", "--listen", ep, "--connect", "tcp/127.0.0.1:1"])
+    procs.append(p)
+    cls = PlatformSetpoint if service == "cueing" else SeatSetpoint
+    with Node("test", BusOptions(connect=(ep,))) as node:
+        got, _ = collect(node, getattr(node.keys, out_key), cls, 1)
+        pub = node.publisher(node.keys.vehicle_state, VehicleState, block=True)
+        assert pub.wait_for_subscribers(WAIT)
+        key = node.keys.vehicle_state
+        hostile = [b'{"t": 1e308}', b'{"t": 1.0, "head_specific_force": [1e300, 0, 9.8]}', b'{"t": "x"}',
+                   b"\xff\xfe", b'{"t": -1e308, "speed": 1e308}']
+        loop = RateLoop(250.0)      # pacing only
+        k = 0
+        sent_bad = 0
+        while k < 2000 and (len(got) < 200 or sent_bad < 50):
+            loop.wait()
+            if k % 5 == 4:
+                node.session.put(key, hostile[(k // 5) % len(hostile)])
+                sent_bad += 1
+            else:
+                pub.put(VehicleState(t=k * 0.004, head_specific_force=[0.5, 0.0, 9.81]))
+            k += 1
+        assert p.p.poll() is None, p.p.stderr.read().decode()      # alive
+        assert len(got) >= 200 and sent_bad >= 50
+        status = next(s for s in query_status(node.session, node.keys.status(service), 5.0)
+                      if not isinstance(s, str))
+        vs = next(ks for ks in status.keys if ks.key == key and ks.direction == "sub")
+        assert vs.dropped >= 1 and vs.count >= 200

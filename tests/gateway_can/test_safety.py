@@ -269,3 +269,18 @@ def test_config_file_and_errors(tmp_path: Path) -> None:
         sf.load_limits(f)
     f.write_text("[watchdog]\ntimeout_ms = 30\n")
     assert sf.load_limits(f)[0] == dataclasses.replace(sf.RAIL_LIMITS, watchdog_s=0.03)
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[rail]\nsoft_min_m = -50.0\nsoft_max_m = 50.0\n", r"\[rail\] soft limits \[-50, 50\] reach beyond 0.57"),
+    ("[seat]\nsoft_max_deg = 11.9\n", r"\[seat\] soft limits .* reach beyond"),
+    ("[rail]\nvelocity_mps = 5.0\n", r"no-load speed at its bus voltage, 4.32 m/s"),       # 1400 V / 324 V per m/s
+    ("[rail]\nacceleration_g = 1.5\n", r"peak current gives the moving mass, 1.28 g"),
+    ("[wheel]\nmax_torque_nm = 12.0\n", r"motor's peak, 10 N·m"),                          # 0.5 N·m/A × 20 A
+])
+def test_limits_the_hardware_cannot_honour_are_refused(tmp_path: Path, text: str, match: str) -> None:
+    """Issue 13, hole 5: a limits file with the soft limits at ±50 m (end stops ±0.6 m) was accepted."""
+    f = tmp_path / "g.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        sf.load_limits(f)
