@@ -107,6 +107,8 @@ def _read_config_file(path: str) -> zenoh.Config:
         raise BusConfigError(f"zenoh config {path}: file not found") from None
     except OSError as exc:
         raise BusConfigError(f"zenoh config {path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise BusConfigError(f"zenoh config {path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         doc = json5.loads(text)
     except ValueError as exc:

@@ -60,6 +60,47 @@ def positive_float(value: str) -> float:
     return v
 
 
+def finite_float(value: str) -> float:
+    """argparse type: a finite number (NaN and ±inf refused with a one-line reason)."""
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {value!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {value!r}")
+    return v
+
+
+def non_negative_float(value: str) -> float:
+    """argparse type: a finite number ≥ 0 (a duration where 0 means 'until stopped')."""
+    v = finite_float(value)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value!r}")
+    return v
+
+
+MAX_RATE_HZ = 10_000.0
+"""No loop of the cabin runs faster (a rate of 1e9 Hz once made a node spin forever on its first deadline)."""
+
+
+def rate_hz(value: str) -> float:
+    """argparse type: a loop rate, 0 < rate ≤ :data:`MAX_RATE_HZ` [Hz]."""
+    v = positive_float(value)
+    if v > MAX_RATE_HZ:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_RATE_HZ:g} Hz, got {value!r}")
+    return v
+
+
+def key_expr(value: str) -> str:
+    """argparse type: a valid Zenoh key expression."""
+    from services.common.keys import check_key_expr
+
+    try:
+        return check_key_expr(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _priority(value: str) -> int:
     try:
         v = int(value)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 
@@ -23,3 +24,24 @@ def read_csv(path: str | Path) -> tuple[list[str], list[dict[str, str]]]:
         raise UsageError(f"{p}: file not found") from None
     except OSError as exc:
         raise UsageError(f"{p}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except csv.Error as exc:
+        raise UsageError(f"{p}: not a readable CSV file: {exc}") from None
+
+
+MAX_ABS = 1e7
+"""The largest magnitude a number in an input file may have (as services.common.messages.PHYS_LIMIT: 1e308 in a
+trace once made the cores overflow to inf and write NaN)."""
+
+
+def number(text: object, where: str) -> float:
+    """``text`` as a finite float with |x| ≤ :data:`MAX_ABS`, else a one-line UsageError naming ``where``."""
+    try:
+        v = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise UsageError(f"{where} is not a number: {text!r}") from None
+    if not math.isfinite(v) or abs(v) > MAX_ABS:
+        raise UsageError(f"{where} must be finite and within ±{MAX_ABS:g}, got {text!r}")
+    return v
+

@@ -153,3 +153,16 @@ def message_type_name(key: str) -> str | None:
     if len(parts) == 3 and parts[0] == ROOT and parts[1] != WORLD:
         return CABIN_TOPIC_TYPES.get(parts[2])
     return None
+
+
+def check_key_expr(value: str) -> str:
+    """A Zenoh key expression as a CLI option (``--keys``): returned as is, or ValueError with Zenoh's reason in one
+    line (``a//b`` once reached Zenoh's declare and hung the recorder's start)."""
+    import zenoh
+
+    try:
+        zenoh.KeyExpr(value)
+    except Exception as exc:       # zenoh.ZError
+        raise ValueError(f"invalid key expression {value!r}: {str(exc).splitlines()[0]}") from None
+    return value
+

@@ -280,6 +280,10 @@ def _stream_records(path: str | Path) -> Iterator[tuple[Schema | None, Channel, 
             raise TruncatedRecording(f"{type(exc).__name__}: {exc}") from None
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""The first bytes of every MCAP file."""
+
+
 class TruncatedRecording(Exception):
     """A recording ends in a damaged or missing tail (its writer did not finish)."""
 
@@ -333,14 +337,17 @@ def read_messages(path: str | Path, *, allow_truncated: bool = True,
             summary = reader.get_summary()
             if summary is None:
                 raise McapError("no summary")
-            for schema, ch, msg in reader.iter_messages(topics=wanted, log_time_order=True):
-                yield Recorded(ch.topic, ch.message_encoding, schema.name if schema else "",
-                               msg.log_time, msg.publish_time, msg.data)
-            return
-    except (McapError, EOFError, ValueError) as exc:
+            # read whole before yielding: a damaged chunk found half-way must not yield its predecessors twice
+            fast = [Recorded(ch.topic, ch.message_encoding, schema.name if schema else "",
+                             msg.log_time, msg.publish_time, msg.data)
+                    for schema, ch, msg in reader.iter_messages(topics=wanted, log_time_order=True)]
+    except Exception as exc:    # McapError, EOFError, ValueError, and zstd/lz4 errors of a bit-flipped chunk
         if not allow_truncated:
             raise
         log.warning("%s is not a finished MCAP file (%s): reading it sequentially", path, exc)
+    else:
+        yield from fast
+        return
     items = []
     try:
         for schema, ch, msg in _stream_records(path):

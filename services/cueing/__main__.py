@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node
-from services.common.cli import Parser, add_bus_arguments, add_realtime_argument, run_service
+from services.common.cli import Parser, add_bus_arguments, add_realtime_argument, rate_hz, run_service
 from services.cueing import algorithms
 from services.cueing.base import cabin_limits, condition
 from services.cueing.node import CueingRunner, run_node
@@ -19,7 +19,7 @@ def parser(prog: str = "minisim-cueing") -> Parser:
     p.add_argument("--algorithm", choices=algorithms.ALGORITHMS, default="classical")
     p.add_argument("--condition", default=None, help="condition of config/conditions.toml (default: full rail)")
     p.add_argument("--params", default=None, metavar="FILE.toml", help="algorithm parameters ([<algorithm>] table)")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+    p.add_argument("--rate", type=rate_hz, default=None, metavar="HZ",
                    help=f"algorithm rate; default {rates.CUEING_HZ:g} (vehicle/state's), "
                         f"{rates.CUEING_MPC_HZ:g} for mpc")
     add_realtime_argument(p, "the cueing's thread")

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from rich.progress import Progress
 
-from services.common.cli import Parser, UsageError, dispatch, parse, run_cli
+from services.common.cli import Parser, UsageError, dispatch, finite_float, parse, positive_float, rate_hz, run_cli
 from services.cueing import algorithms
 from services.cueing.base import MotionLimits, condition
 from services.cueing.lti import FloatArray
@@ -48,7 +48,7 @@ def _run_one(alg_name: str, trace: Trace, *, tilt: bool, limits: MotionLimits, p
 def _add_common(p: Parser) -> None:
     p.add_argument("--condition", default=None, help="experimental condition of config/conditions.toml "
                    "(W-Off, L-Off, S-Off, W-On, L-On, S-On, full); default: the full rail")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="resample the trace at HZ (100)")
+    p.add_argument("--rate", type=rate_hz, default=100.0, metavar="HZ", help="resample the trace at HZ (100)")
     p.add_argument("--params", default=None, metavar="FILE.toml", help="algorithm parameters ([<algorithm>] table)")
 
 
@@ -208,14 +208,14 @@ def tune_main(argv: Sequence[str] | None, prog: str) -> int:
 
     p = Parser(prog=prog, description="Admissible (ζ, ωn, K) of the 2nd-order washout K/(s²+2ζωn s+ωn²) for an "
                "acceleration pulse (paper eq. 23–30, Fig. 8; the printed peak formulas corrected).")
-    p.add_argument("--pmax", type=float, required=True, metavar="M", help="largest platform displacement [m]")
-    p.add_argument("--accel", type=float, required=True, metavar="A", help="design pulse amplitude [m/s²]")
-    p.add_argument("--duration", type=float, required=True, metavar="T", help="design pulse length [s]")
-    p.add_argument("--v-threshold", type=float, default=tuning.V_THRESHOLD, metavar="V",
+    p.add_argument("--pmax", type=positive_float, required=True, metavar="M", help="largest platform displacement [m]")
+    p.add_argument("--accel", type=finite_float, required=True, metavar="A", help="design pulse amplitude [m/s²]")
+    p.add_argument("--duration", type=positive_float, required=True, metavar="T", help="design pulse length [s]")
+    p.add_argument("--v-threshold", type=finite_float, default=tuning.V_THRESHOLD, metavar="V",
                    help=f"velocity threshold of the return motion [m/s] ({tuning.V_THRESHOLD:.3f})")
-    p.add_argument("--a-threshold", type=float, default=tuning.A_THRESHOLD, metavar="A2",
+    p.add_argument("--a-threshold", type=finite_float, default=tuning.A_THRESHOLD, metavar="A2",
                    help=f"acceleration threshold of the return motion [m/s²] ({tuning.A_THRESHOLD})")
-    p.add_argument("--friction", type=float, default=tuning.FRICTION_F0, metavar="F0",
+    p.add_argument("--friction", type=finite_float, default=tuning.FRICTION_F0, metavar="F0",
                    help=f"actuator friction bound f0 of eq. (30): 2ζωn < f0 [1/s] ({tuning.FRICTION_F0:.2f})")
     p.add_argument("--json", required=True, metavar="OUT.json")
     p.add_argument("--plot", default=None, metavar="OUT.png")
@@ -328,9 +328,9 @@ def synth_main(argv: Sequence[str] | None, prog: str) -> int:
     p = Parser(prog=prog, description="Write a synthetic vehicle trace CSV (t, ax): the paper's square pulse or "
                "a platooning drive.")
     p.add_argument("--profile", choices=("platoon", "pulse"), default="platoon")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
-    p.add_argument("--amplitude", type=float, default=2.0, metavar="A", help="pulse amplitude [m/s²] (2)")
-    p.add_argument("--length", type=float, default=4.0, metavar="S", help="pulse length [s] (4)")
+    p.add_argument("--rate", type=rate_hz, default=100.0, metavar="HZ")
+    p.add_argument("--amplitude", type=finite_float, default=2.0, metavar="A", help="pulse amplitude [m/s²] (2)")
+    p.add_argument("--length", type=positive_float, default=4.0, metavar="S", help="pulse length [s] (4)")
     p.add_argument("--output", required=True, metavar="OUT.csv")
     args = parse(p, argv)
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.common.files import UsageError, read_csv
+from services.common.files import MAX_ABS, UsageError, number, read_csv
 from services.cueing.lti import FloatArray
 
 
@@ -30,6 +30,10 @@ class Trace:
         return float(self.t[1] - self.t[0]) if self.t.size > 1 else 0.0
 
 
+MAX_SAMPLES = 20_000_000
+"""A resampled trace longer than this is refused (a trace spanning 10⁷ s once ran unbounded)."""
+
+
 def read_trace(path: str | Path, rate_hz: float) -> Trace:
     """Read ``t`` [s], ``ax`` [m/s²] (and optional ``pitch_rate`` [rad/s]) and resample linearly at ``rate_hz``."""
     if not rate_hz > 0 or not math.isfinite(rate_hz):
@@ -44,12 +48,7 @@ def read_trace(path: str | Path, rate_hz: float) -> Trace:
     prs: list[float] = []
     dropped = 0
     for i, row in enumerate(rows, start=2):
-        try:
-            t = float(row["t"])
-        except (TypeError, ValueError):
-            raise UsageError(f"{p}: line {i}: t is not a number: {row.get('t')!r}") from None
-        if not math.isfinite(t):
-            raise UsageError(f"{p}: line {i}: t must be finite, got {row['t']!r}")
+        t = number(row.get("t"), f"{p}: line {i}: t")
         if ts and t <= ts[-1]:
             raise UsageError(f"{p}: line {i}: t must increase (t={t} after {ts[-1]})")
         try:
@@ -60,6 +59,8 @@ def read_trace(path: str | Path, rate_hz: float) -> Trace:
         if not (math.isfinite(a) and math.isfinite(pr)):
             dropped += 1
             continue
+        if abs(a) > MAX_ABS or abs(pr) > MAX_ABS:
+            raise UsageError(f"{p}: line {i}: ax/pitch_rate must be within ±{MAX_ABS:g}")
         ts.append(t)
         axs.append(a)
         prs.append(pr)
@@ -67,6 +68,8 @@ def read_trace(path: str | Path, rate_hz: float) -> Trace:
         raise UsageError(f"{p}: needs at least two rows with finite t and ax")
     t_in = np.asarray(ts)
     n = math.floor((t_in[-1] - t_in[0]) * rate_hz + 1e-9) + 1
+    if n > MAX_SAMPLES:
+        raise UsageError(f"{p}: {t_in[-1] - t_in[0]:g} s at {rate_hz:g} Hz is {n} samples (at most {MAX_SAMPLES})")
     grid = t_in[0] + np.arange(n) / rate_hz
     ax = np.interp(grid, t_in, np.asarray(axs))
     pitch = np.interp(grid, t_in, np.asarray(prs)) if has_pitch else None

@@ -9,7 +9,15 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node, query_one
-from services.common.cli import Parser, UsageError, add_bus_arguments, run_service
+from services.common.cli import (
+    Parser,
+    UsageError,
+    add_bus_arguments,
+    finite_float,
+    positive_float,
+    rate_hz,
+    run_service,
+)
 from services.common.keys import WORLD_ROAD
 from services.common.messages import RoadGeometry
 from services.driver import models
@@ -24,12 +32,12 @@ def parser(prog: str = "minisim-driver") -> Parser:
                    help="auto (driver model) or replay:FILE (CSV: t, throttle, brake, clutch, gear, steer)")
     p.add_argument("--transmission", choices=("automatic", "manual"), default="automatic")
     p.add_argument("--seed", type=int, default=0, help="seed of the perception noise (0)")
-    p.add_argument("--rate", type=float, default=rates.DRIVER_HZ, metavar="HZ",
+    p.add_argument("--rate", type=rate_hz, default=rates.DRIVER_HZ, metavar="HZ",
                    help=f"decision rate ({rates.DRIVER_HZ:g})")
-    p.add_argument("--perception-coupling", type=float, default=None, metavar="W",
+    p.add_argument("--perception-coupling", type=finite_float, default=None, metavar="W",
                    help="blend the simulator's vestibular cue into the acceleration estimate with weight W (0…1)")
     p.add_argument("--profiles", default=None, metavar="FILE.toml", help="profile file (config/drivers.toml)")
-    p.add_argument("--road-timeout", type=float, default=3.0, metavar="S",
+    p.add_argument("--road-timeout", type=positive_float, default=3.0, metavar="S",
                    help="wait up to S s for the traffic service's road, for lane keeping (3)")
     add_bus_arguments(p)
     return p

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from services.common.files import UsageError, read_csv
+from services.common.files import UsageError, number, read_csv
 from services.common.messages import DriverInput, PlatformSetpoint, RoadGeometry, VehicleState, WorldTraffic
 from services.common.physics import G
 from services.cueing.vestibular import Vestibular
@@ -73,7 +73,7 @@ def read_replay(path: str) -> models.ReplayDriver:
     if not rows or any(c not in rows[0] for c in cols):
         raise UsageError(f"{f}: needs a header with {', '.join(cols)} and at least one row")
     try:
-        data = {c: [float(r[c]) for r in rows] for c in cols}
+        data = {c: [number(r.get(c), f"{f}: line {i}: {c}") for i, r in enumerate(rows, start=2)] for c in cols}
         return models.ReplayDriver(**data)
     except ValueError as exc:
         raise UsageError(f"{f}: {exc}") from None

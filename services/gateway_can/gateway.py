@@ -127,6 +127,9 @@ so much that 13–20 % of the encoder samples failed the innovation gate in live
 do, with the same tracking (1.1 mm RMS on the ±0.2 m sine)."""
 
 
+MAX_COMMANDS_QUEUED = 8
+"""Operator commands waiting for the next cycle at most; more are dropped and counted (e-stops never are)."""
+
 BOOT_ATTEMPTS = 3
 """Configuring a drive is retried after an SDO failure (a slow answer on a loaded machine), up to this many times."""
 
@@ -337,6 +340,9 @@ class Gateway:
         self.note = ""
         self._done: collections.deque[int] = collections.deque(maxlen=256)
         self._queue: collections.deque[EStop | GatewayCommand] = collections.deque()
+        self._commands_queued = 0
+        self._cmd_lock = threading.Lock()
+        self.commands_dropped = 0
         self._booting: threading.Thread | None = None
         self._boot_errors: dict[str, str] = {}
         self.cycles = 0
@@ -347,7 +353,16 @@ class Gateway:
     # --- inputs (any thread) ---
 
     def put(self, msg: EStop | GatewayCommand) -> None:
-        """Queue an e-stop or a command (taken at the start of the next cycle)."""
+        """Queue an e-stop or a command (taken at the start of the next cycle). E-stops always; commands at most
+        :data:`MAX_COMMANDS_QUEUED` waiting (a flood of 20 000 ``hold`` in 0.2 s was once carried out one by one
+        while the SYNC loop missed 548 deadlines): the excess is dropped and counted (``commands_dropped``), and
+        senders repeat a command until its ``seq`` is acknowledged anyway."""
+        if isinstance(msg, GatewayCommand):
+            with self._cmd_lock:
+                if self._commands_queued >= MAX_COMMANDS_QUEUED:
+                    self.commands_dropped += 1
+                    return
+                self._commands_queued += 1
         self._queue.append(msg)
 
     # --- boot ---
@@ -595,6 +610,8 @@ class Gateway:
             if isinstance(msg, EStop):
                 self._on_estop(msg)
             else:
+                with self._cmd_lock:
+                    self._commands_queued -= 1
                 self._on_command(msg)
 
     def _on_estop(self, e: EStop) -> None:
@@ -700,6 +717,7 @@ class Gateway:
             "command_seq": self.command_seq, "last_command": self.last_command, "note": self.note,
             "sync_count": self.master.sync_count,
             "faults_seen": " | ".join(self.faults_seen), "watchdog_trips": self.watchdog_trips,
+            "commands_dropped": self.commands_dropped,
             "running_after_s": round(self.running_after * self.opts.dt, 3) if self.running_after is not None else -1.0,
         }
         for mode, periods in self.mode_periods.items():

@@ -18,23 +18,23 @@ from services.common.cli import (
     UsageError,
     add_bus_arguments,
     bus_options,
+    key_expr,
     parse,
+    positive_float,
     run_cli,
     setup_logging,
     stop_on_signals,
 )
-from services.common.record import McapSink, Recorder, recover
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+from services.common.record import MCAP_MAGIC, McapSink, Recorder, recover
 
 
 def record_parser(prog: str = "minisim record") -> Parser:
     p = Parser(prog=prog, description="Record bus traffic into an MCAP file (one channel per key).")
     p.add_argument("output", metavar="OUT.mcap", help="file to write (replaced if it exists)")
-    p.add_argument("--keys", default=keys.ALL, help=f"key expression to record (default: {keys.ALL})")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--keys", type=key_expr, default=keys.ALL, help=f"key expression to record (default: {keys.ALL})")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
-    p.add_argument("--flush", type=float, default=0.25, metavar="S",
+    p.add_argument("--flush", type=positive_float, default=0.25, metavar="S",
                    help="close and flush a chunk at least every S seconds: what a SIGKILL can lose (0.25)")
     p.add_argument("--name", default="recorder", help="service name for liveliness/status (recorder)")
     p.add_argument("--quiet", "-q", action="store_true", help="do not print the per-channel counts")

@@ -17,22 +17,23 @@ from services.common.cli import (
     UsageError,
     add_bus_arguments,
     bus_options,
+    key_expr,
     parse,
+    positive_float,
     run_cli,
     setup_logging,
     stop_on_signals,
 )
 from services.common.loop import SystemClock
-from services.common.record import read_messages
-from services.launcher.recorder import MCAP_MAGIC
+from services.common.record import MCAP_MAGIC, read_messages
 
 
 def replay_parser(prog: str = "minisim replay") -> Parser:
     p = Parser(prog=prog, description="Republish an MCAP recording on the bus with its original timing.")
     p.add_argument("input", metavar="IN.mcap")
-    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="time scale: 2 = twice as fast (1)")
-    p.add_argument("--keys", default=keys.ALL, help=f"only keys matching this expression ({keys.ALL})")
-    p.add_argument("--wait-subscribers", type=float, default=2.0, metavar="S",
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X", help="time scale: 2 = twice as fast (1)")
+    p.add_argument("--keys", type=key_expr, default=keys.ALL, help=f"only keys matching this expression ({keys.ALL})")
+    p.add_argument("--wait-subscribers", type=positive_float, default=2.0, metavar="S",
                    help="wait up to S seconds for a subscriber before starting (2)")
     add_bus_arguments(p)
     return p

@@ -26,7 +26,7 @@ import numpy as np
 from services.common import messages
 from services.common.cli import Parser, UsageError, parse, run_cli
 from services.common.keys import WORLD_TRAFFIC, CabinKeys
-from services.common.record import read_messages
+from services.common.record import MCAP_MAGIC, read_messages
 
 # Message type → (field, label with unit, scale) of the curves worth plotting (units at the edge: km/h, deg).
 PLOTS: dict[str, list[tuple[str, str, float]]] = {
@@ -360,6 +360,9 @@ def report_main(argv: Sequence[str] | None = None, prog: str = "minisim report")
                 raise UsageError(f"{src} holds neither up.json nor recording.mcap")
             out = Path(args.out) if args.out else src
         elif src.exists():
+            with src.open("rb") as fh:
+                if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                    raise UsageError(f"{src} is not an MCAP file (no MCAP magic)")
             recording, out = src, Path(args.out) if args.out else src.parent
         else:
             raise UsageError(f"{src}: no such file or folder")

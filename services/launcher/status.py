@@ -12,14 +12,14 @@ from rich.console import Console
 from rich.table import Table
 
 from services.common.bus import alive_services, open_session, query_status
-from services.common.cli import Parser, add_bus_arguments, bus_options, parse, run_cli
+from services.common.cli import Parser, add_bus_arguments, bus_options, parse, positive_float, run_cli
 from services.common.keys import CabinKeys, service_of_alive_key
 from services.common.messages import Status
 
 
 def status_parser(prog: str = "minisim status") -> Parser:
     p = Parser(prog=prog, description="List alive minisim services and their status (exit 1 if none answer).")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="wait up to S seconds (2)")
+    p.add_argument("--timeout", type=positive_float, default=2.0, metavar="S", help="wait up to S seconds (2)")
     p.add_argument("--json", action="store_true", help="print the status replies as JSON")
     add_bus_arguments(p)
     return p

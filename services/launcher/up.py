@@ -39,7 +39,9 @@ from services.common.cli import (
     add_bus_arguments,
     bus_argv,
     bus_options,
+    non_negative_float,
     parse,
+    positive_float,
     run_cli,
     stop_on_signals,
 )
@@ -84,7 +86,7 @@ class Outcome:
 
 def up_parser(prog: str = "minisim up") -> Parser:
     p = Parser(prog=prog, description="Start every minisim service that exists, supervise, record, stop.")
-    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+    p.add_argument("--duration", type=non_negative_float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"stop after S seconds; 0 = until Ctrl-C ({DEFAULT_DURATION_S:g})")
     p.add_argument("--out", metavar="DIR", default=None, help="run folder for logs, recording, up.json "
                    "(default: runs/<date-time>)")
@@ -109,11 +111,11 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--nice", type=int, default=-10, metavar="N",
                    help="niceness added to the cabin's services where allowed (all their threads: a CPU hog at "
                         "normal priority then gets a tenth of their share); 0 = off (-10)")
-    p.add_argument("--alive-timeout", type=float, default=20.0, metavar="S",
+    p.add_argument("--alive-timeout", type=positive_float, default=20.0, metavar="S",
                    help="each service must be alive within S seconds of its start (20)")
-    p.add_argument("--ready-timeout", type=float, default=15.0, metavar="S",
+    p.add_argument("--ready-timeout", type=positive_float, default=15.0, metavar="S",
                    help="wait up to S seconds for the gateway's running before starting the driver (15)")
-    p.add_argument("--stop-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--stop-timeout", type=positive_float, default=10.0, metavar="S",
                    help="after SIGTERM, wait S seconds before SIGKILL (10)")
     p.add_argument("--router-listen", metavar="ENDPOINT", default=DEFAULT_ROUTER_ENDPOINT,
                    help=f"where the hosted discovery router listens ({DEFAULT_ROUTER_ENDPOINT})")

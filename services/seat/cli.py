@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from services.common.cli import Parser, UsageError, dispatch, parse, run_cli
+from services.common.cli import Parser, UsageError, dispatch, parse, rate_hz, run_cli
 from services.cueing import algorithms
 from services.cueing.base import MotionLimits, condition
 from services.cueing.lti import FloatArray
@@ -76,7 +76,7 @@ def replay_main(argv: Sequence[str] | None, prog: str) -> int:
     p.add_argument("--part", choices=PARTS, default="seat", help="whole seat or seat back (the manual switch)")
     p.add_argument("--condition", default=None, help="experimental condition of config/conditions.toml "
                    "(W-Off, L-Off, S-Off, W-On, L-On, S-On, full); default: full (seat and whole rail)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="resample the trace at HZ (100)")
+    p.add_argument("--rate", type=rate_hz, default=100.0, metavar="HZ", help="resample the trace at HZ (100)")
     p.add_argument("--algorithm", choices=algorithms.ALGORITHMS, default="classical",
                    help="the rail's cueing algorithm, for the platform acceleration (classical)")
     p.add_argument("--config", default=None, metavar="FILE.toml", help="seat configuration (default config/seat.toml)")

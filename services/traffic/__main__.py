@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node
-from services.common.cli import Parser, UsageError, add_bus_arguments, run_service
+from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, rate_hz, run_service
 from services.common.keys import check_chunk
 from services.traffic.node import run_node
 from services.traffic.scenario import check_network, load_scenario, network_path
@@ -21,9 +21,10 @@ def parser(prog: str = "minisim-traffic") -> Parser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cabins", default=None, metavar="A,B",
                    help="cabins that share this world, one ego each (default: --cabin)")
-    p.add_argument("--rate", type=float, default=rates.TRAFFIC_HZ, metavar="HZ",
+    p.add_argument("--rate", type=rate_hz, default=rates.TRAFFIC_HZ, metavar="HZ",
                    help=f"steps per second ({rates.TRAFFIC_HZ:g})")
-    p.add_argument("--stale", type=float, default=0.5, metavar="S", help="ego state older than S s is held (0.5)")
+    p.add_argument("--stale", type=positive_float, default=0.5, metavar="S",
+                   help="ego state older than S s is held (0.5)")
     p.add_argument("--cache", default=None, metavar="DIR", help="network cache (~/.cache/minisim/networks)")
     add_bus_arguments(p)
     return p

@@ -12,7 +12,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from services.common.cli import Parser, UsageError, dispatch, parse, read_csv, run_cli
+from services.common.cli import Parser, UsageError, dispatch, parse, positive_float, read_csv, run_cli
 from services.common.keys import WORLD_TRAFFIC
 from services.common.messages import RoadGeometry, WorldTraffic, decoder
 from services.traffic.metrics import EgoSample, EgoSeries, ego_series
@@ -42,7 +42,8 @@ def simulate_main(argv: Sequence[str] | None, prog: str) -> int:
 
     p = Parser(prog=prog, description="Run a traffic scenario offline with SUMO and measure headways.")
     p.add_argument("--scenario", default="platoon")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds (default: the lead's profile)")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                   help="seconds (default: the lead's profile)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--ego-trace", default=None, metavar="CSV", help="ego pose over time: columns t, x, y, yaw")
     g.add_argument("--ego-model", choices=("idm",), default="idm", help="the ego driven by SUMO's IDM (default)")

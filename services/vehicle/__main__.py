@@ -9,7 +9,16 @@ from collections.abc import Sequence
 
 from services.common import rates
 from services.common.bus import Node, query_one
-from services.common.cli import Parser, UsageError, add_bus_arguments, add_realtime_argument, run_service
+from services.common.cli import (
+    Parser,
+    UsageError,
+    add_bus_arguments,
+    add_realtime_argument,
+    non_negative_float,
+    positive_float,
+    rate_hz,
+    run_service,
+)
 from services.common.keys import WORLD_ROAD
 from services.common.messages import RoadGeometry
 from services.vehicle.model import load_vehicle_params
@@ -34,16 +43,17 @@ def parser(prog: str = "minisim-vehicle") -> Parser:
     p.add_argument("--spawn", type=_spawn, default=None, metavar="X,Y,YAW_DEG",
                    help="initial pose in the world frame: metres, metres, degrees counter-clockwise from east "
                    "(default: the traffic scenario's spawn from minisim/world/road, else 0,0,0)")
-    p.add_argument("--road-timeout", type=float, default=3.0, metavar="S",
+    p.add_argument("--road-timeout", type=positive_float, default=3.0, metavar="S",
                    help="wait up to S s for the traffic service's road (3)")
-    p.add_argument("--initial-speed", type=float, default=0.0, metavar="MPS")
-    p.add_argument("--rate", type=float, default=rates.VEHICLE_HZ, metavar="HZ",
+    p.add_argument("--initial-speed", type=non_negative_float, default=0.0, metavar="MPS")
+    p.add_argument("--rate", type=rate_hz, default=rates.VEHICLE_HZ, metavar="HZ",
                    help=f"integration rate ({rates.VEHICLE_HZ:g})")
-    p.add_argument("--publish-rate", type=float, default=rates.VEHICLE_PUBLISH_HZ, metavar="HZ",
+    p.add_argument("--publish-rate", type=rate_hz, default=rates.VEHICLE_PUBLISH_HZ, metavar="HZ",
                    help="loop and vehicle/state rate, a divisor of --rate: the loop integrates rate/publish-rate "
                         f"steps per wake-up ({rates.VEHICLE_PUBLISH_HZ:g})")
     add_realtime_argument(p)
-    p.add_argument("--stale", type=float, default=0.1, metavar="S", help="driver input older than S s is stale")
+    p.add_argument("--stale", type=positive_float, default=0.1, metavar="S",
+                   help="driver input older than S s is stale")
     add_bus_arguments(p)
     return p
 

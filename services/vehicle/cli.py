@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -12,7 +11,8 @@ from typing import Any
 import numpy as np
 from rich.progress import Progress
 
-from services.common.cli import Parser, UsageError, dispatch, parse, read_csv, run_cli
+from services.common.cli import Parser, UsageError, dispatch, non_negative_float, parse, rate_hz, read_csv, run_cli
+from services.common.files import number
 from services.vehicle import model
 
 INPUT_COLUMNS = ("t", "throttle", "brake", "clutch", "gear", "steer")
@@ -30,13 +30,7 @@ def read_inputs(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     for i, row in enumerate(data, start=2):
         vals: list[float] = []
         for c in INPUT_COLUMNS:
-            try:
-                v = float(row[c])
-            except (TypeError, ValueError):
-                raise UsageError(f"{p}: line {i}: {c} is not a number: {row.get(c)!r}") from None
-            if not math.isfinite(v):
-                raise UsageError(f"{p}: line {i}: {c} must be finite")
-            vals.append(v)
+            vals.append(number(row.get(c), f"{p}: line {i}: {c}"))
         t, thr, brk, clu, gear, steer = vals
         if ts and t <= ts[-1]:
             raise UsageError(f"{p}: line {i}: t must increase (t={t} after {ts[-1]})")
@@ -74,9 +68,9 @@ def simulate_main(argv: Sequence[str] | None, prog: str) -> int:
     p.add_argument("--inputs", required=True, metavar="INPUTS.csv")
     p.add_argument("--params", default=None, metavar="FILE.toml")
     p.add_argument("--transmission", choices=("manual", "automatic"), default="manual")
-    p.add_argument("--initial-speed", type=float, default=0.0, metavar="MPS")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="integration rate (1000)")
-    p.add_argument("--output-rate", type=float, default=100.0, metavar="HZ", help="rows per second in OUT.csv (100)")
+    p.add_argument("--initial-speed", type=non_negative_float, default=0.0, metavar="MPS")
+    p.add_argument("--rate", type=rate_hz, default=1000.0, metavar="HZ", help="integration rate (1000)")
+    p.add_argument("--output-rate", type=rate_hz, default=100.0, metavar="HZ", help="rows per second in OUT.csv (100)")
     p.add_argument("--output", required=True, metavar="OUT.csv")
     p.add_argument("--summary", required=True, metavar="SUMMARY.json")
     args = parse(p, argv)

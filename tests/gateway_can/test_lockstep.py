@@ -505,3 +505,20 @@ def test_a_watchdog_trip_at_neutral_is_the_gateway_mode_too_and_a_refused_comman
     run(c, 1, still)
     ds = c.gateway.drives_state(0.0, 0)
     assert ds.command_seq == 9 and ds.command_refused == "resume refused in mode running"
+
+
+def test_a_command_flood_is_bounded_and_counted_and_the_estop_still_gets_through(chain: DriveChain) -> None:
+    """Issue 13, hole 7: 20 000 `hold` commands were all carried out, one by one. Now at most MAX_COMMANDS_QUEUED
+    wait for a cycle; the rest are dropped and counted. An e-stop in the middle of the flood is never dropped."""
+    from services.gateway_can.gateway import MAX_COMMANDS_QUEUED
+
+    c = chain
+    for seq in range(1, 20_001):
+        c.gateway.put(GatewayCommand(command="hold", seq=seq, reason="flood"))
+        if seq == 10_000:
+            c.gateway.put(EStop(active=True, reason="operator"))
+    assert c.gateway.commands_dropped == 20_000 - MAX_COMMANDS_QUEUED
+    run(c, 1)
+    assert c.gateway.mode == "quick_stop" and c.gateway.estop
+    assert c.gateway.command_seq == MAX_COMMANDS_QUEUED        # the ones queued were answered, the rest never were
+    assert int(c.gateway.figures()["commands_dropped"]) == 20_000 - MAX_COMMANDS_QUEUED

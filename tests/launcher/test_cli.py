@@ -65,11 +65,11 @@ def test_file_arguments(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> N
         (["recover", str(not_mcap), str(tmp_path / "out.mcap")], "not an MCAP file"),
         (["replay", str(not_mcap)], "not an MCAP file"),
         (["record", str(tmp_path / "no" / "such" / "dir.mcap")], "does not exist"),
-        (["record", str(tmp_path / "x.mcap"), "--duration", "-1"], "--duration must be positive"),
-        (["replay", str(tmp_path / "x.mcap"), "--speed", "0"], "--speed must be positive"),
+        (["record", str(tmp_path / "x.mcap"), "--duration", "-1"], "argument --duration: must be a positive number"),
+        (["replay", str(tmp_path / "x.mcap"), "--speed", "0"], "argument --speed: must be a positive number"),
         (["up", "--only", "warp_drive"], "unknown service 'warp_drive'"),
         (["up", "--service", "nocommand"], "NAME=COMMAND"),
-        (["up", "--duration", "-3"], "--duration must be >= 0"),
+        (["up", "--duration", "-3"], "argument --duration: must be >= 0"),
     ]
     for args, reason in cases:
         rc, err = run_main(args, capsys)

@@ -65,7 +65,7 @@ def test_replay_writes_the_columns_and_the_summary_keys(part: str, cond: str, pl
     ("args", "reason"),
     [(["--condition", "Moon"], "unknown condition 'Moon'"),
      (["--part", "chair"], "invalid choice: 'chair'"),
-     (["--rate", "-5"], "--rate must be a positive number"),
+     (["--rate", "-5"], "argument --rate: must be a positive number"),
      (["--output", "/nonexistent/dir/o.csv"], "its folder does not exist")],
 )
 def test_replay_bad_input_exits_2_with_one_line(args: list[str], reason: str, platoon_csv: Path, tmp_path: Path,
