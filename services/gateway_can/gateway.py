@@ -127,6 +127,10 @@ so much that 13–20 % of the encoder samples failed the innovation gate in live
 do, with the same tracking (1.1 mm RMS on the ±0.2 m sine)."""
 
 
+ARM_STEADY_S = 0.25
+"""[s] a CSP axis leaves neutral for its setpoint stream once that stream has arrived without a stale gap this
+long."""
+
 MAX_COMMANDS_QUEUED = 8
 """Operator commands waiting for the next cycle at most; more are dropped and counted (e-stops never are)."""
 
@@ -167,6 +171,8 @@ class SetpointInput:
     has_rate: bool = False
     buf: collections.deque[tuple[float, float, float]] = field(default_factory=lambda: collections.deque(maxlen=64))
     stamps: collections.deque[int] = field(default_factory=lambda: collections.deque(maxlen=64))
+    segment_start: float | None = None
+    """Arrival time of the first sample of the current segment (since the last stale gap or restart)."""
     """``input_stamp_ns`` of each sample in ``buf`` (same length)."""
 
     def push(self, count: int, t: float, value: float | None, rate: float, now: float, stamp: int = 0) -> None:
@@ -184,6 +190,8 @@ class SetpointInput:
         if self.arrived is not None and now - self.arrived > self.horizon:
             buf.clear()                   # after a stale gap: a new segment, no interpolation across the gap
             self.stamps.clear()
+        if not buf:
+            self.segment_start = now
         if rate != 0.0:
             self.has_rate = True
         buf.append((t, value, rate))
@@ -235,6 +243,12 @@ class SetpointInput:
         u2, u3 = u * u, u * u * u
         return ((2 * u3 - 3 * u2 + 1) * x0 + (u3 - 2 * u2 + u) * h * v0 + (3 * u2 - 2 * u3) * x1
                 + (u3 - u2) * h * v1)
+
+    def steady_s(self, now: float) -> float:
+        """How long the stream has arrived without a stale gap (0 when it is stale or has no sample)."""
+        if self.segment_start is None or not self.fresh(now):
+            return 0.0
+        return now - self.segment_start
 
     def effect_stamp(self) -> int:
         """``input_stamp_ns`` of the newest sample the value played at ``tau`` depends on: the right end of the
@@ -528,7 +542,9 @@ class Gateway:
         elif mode == "hold":
             command = "hold" if a.env.mode != "hold" else None
         elif mode == "running":
-            if a.armed and sp is not None:
+            # arm on a stream that has been steady for ARM_STEADY_S, not on its first sample: a publisher that has
+            # just started is jittery (its first 50 ms once tripped the watchdog right after arming)
+            if a.armed and sp is not None and a.inp.steady_s(now) >= ARM_STEADY_S:
                 command = "track"
                 a.armed = False
         elif mode == "quick_stop":

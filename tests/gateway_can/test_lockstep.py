@@ -486,8 +486,8 @@ def test_a_watchdog_trip_at_neutral_is_the_gateway_mode_too_and_a_refused_comman
     """Issue 13, hole 2: with the rail already at neutral the envelope goes straight to hold on a trip; the mode
     follows it (it stayed 'running'); a command that is not carried out is answered as refused."""
     c = chain
-    still = Setpoint(lambda t: 0.0)                    # tracking, at neutral
-    run(c, 200, still)
+    still = Setpoint(lambda t: 0.0)                    # tracking, at neutral (armed after ARM_STEADY_S)
+    run(c, 400, still)
     assert not c.gateway.axes["rail"].armed and c.gateway.axes["rail"].env.mode == "track"
     n = run(c, 1000, until=lambda: c.gateway.mode != "running")   # the setpoints stop
     assert n == pytest.approx(RAIL.watchdog_s / DT, abs=2)

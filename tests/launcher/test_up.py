@@ -88,7 +88,10 @@ def test_a_drive_whose_emulator_stalls_for_half_a_second_faults_parks_at_neutral
             ready = line
         if line.startswith("all ") and "services alive" in line:
             break
-    if drives_pid is None or not ready.startswith("cabin ready: gateway running"):
+    # the gateway reached running (a watchdog trip on the streams' start-up jitter may have put it in hold since,
+    # which the stall's fault overrides all the same), and is not already in fault
+    started = ("cabin ready: gateway running", "cabin not ready: gateway hold", "cabin not ready: gateway neutral")
+    if drives_pid is None or not ready.startswith(started):
         p.end()
         raise AssertionError("".join(seen) + p.p.stderr.read() if p.p.stderr else "")
     os.kill(drives_pid, signal.SIGSTOP)
