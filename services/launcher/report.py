@@ -244,8 +244,10 @@ def _fmt(v: float | None, nd: int = 2) -> str:
     return "–" if v is None else f"{v:.{nd}f}"
 
 
-def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] | None = None) -> Path:
-    """Write ``out_dir/report.html`` (+ PNG figures) and return its path."""
+def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] | None = None,
+                 tracking: Tracking | None = None) -> Path:
+    """Write ``out_dir/report.html`` (+ PNG figures) and return its path; ``tracking``: the rail's, if the caller
+    has already read it from ``recording`` (``minisim up`` does, for the verdict)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>minisim report</title>",
              "<style>body{font-family:sans-serif;max-width:1000px;margin:auto}table{border-collapse:collapse}"
@@ -283,7 +285,7 @@ def write_report(recording: Path | None, out_dir: Path, up_doc: dict[str, Any] |
             png = out_dir / f"channel_{i:02d}.png"
             if _plot_series(c, png):
                 parts.append(f"<h3>{html.escape(c.topic)}</h3><img src='{png.name}' alt='{html.escape(c.topic)}'>")
-        tr = rail_tracking(recording, str((up_doc or {}).get("cabin") or "cab0"))
+        tr = tracking or rail_tracking(recording, str((up_doc or {}).get("cabin") or "cab0"))
         if tr is not None:
             _plot_tracking(tr, out_dir / "rail_tracking.png")
             parts.append("<h2>Platform</h2><img src='rail_tracking.png' alt='rail tracking'>")

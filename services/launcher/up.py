@@ -468,11 +468,11 @@ class Supervisor:
         else:
             verdict = {"ok": False, "reasons": failures or ["the drive did not start"]}
         dc = verdict.get("drive_chain")
+        tr = None
         if isinstance(dc, dict) and self.recording is not None and self.recording.exists():
             try:
                 tr = rail_tracking(self.recording, self.opts.cabin)
             except Exception as exc:   # an unreadable recording is said in the report, not here
-                tr = None
                 dc["rail_tracking_error"] = f"{type(exc).__name__}: {exc}"
             if tr is not None:
                 dc.update(tr.figures())
@@ -497,7 +497,7 @@ class Supervisor:
         (self.out / "up.json").write_text(json.dumps(doc, indent=2))
         recording = self.recording if self.recording is not None and self.recording.exists() else None
         try:
-            self.report_path = write_report(recording, self.out, doc)
+            self.report_path = write_report(recording, self.out, doc, tracking=tr)
         except Exception as exc:  # a report that cannot be written is a failure of the run, said as such
             failures.append(f"report: could not be written: {type(exc).__name__}: {exc}")
         reasons = list(verdict["reasons"]) + [f for f in failures if f not in verdict["reasons"]]
