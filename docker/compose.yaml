@@ -25,7 +25,10 @@ services:
     volumes:
       - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
     ports:
-      - "7447:7447"   # lab machines outside the compose network connect here
+      # this machine only: an open router lets anyone on the lab network put setpoints and e-stop releases. To let
+      # lab machines in, run the router and the services with --secure (README, "Security"): mutual TLS and access
+      # control by certificate, then publish tls on the lab interface
+      - "127.0.0.1:7447:7447"
 
   recorder:
     <<: *service

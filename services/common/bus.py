@@ -22,6 +22,7 @@ into Zenoh's threads. Every node answers ``minisim/<cabin>/<service>/status`` wi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -39,7 +40,7 @@ import json5
 import msgspec
 import zenoh
 
-from services.common import messages
+from services.common import messages, secure
 from services.common.keys import DEFAULT_CABIN, CabinKeys, check_chunk
 from services.common.messages import DecodeError, KeyStats, LoopStats, Status
 
@@ -50,6 +51,8 @@ log = logging.getLogger("minisim.bus")
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LISTEN_ENDPOINT = "tcp/127.0.0.1:0"
+SECURE_ROUTER_ENDPOINT = "tls/127.0.0.1:7447"
+SECURE_LISTEN_ENDPOINT = "tls/127.0.0.1:0"
 
 M = TypeVar("M", bound=msgspec.Struct)
 
@@ -90,6 +93,11 @@ class BusOptions:
     cabin: str = DEFAULT_CABIN
     zenoh_config: str | None = None
     """json5 file read first; the options above override its entries."""
+    secure: str | None = None
+    """Directory of the lab's certificates (``minisim certs``): Zenoh over mutual TLS with access control
+    (services.common.secure); every endpoint is then ``tls/``."""
+    identity: str | None = None
+    """With ``secure``: whose certificate (None: the node's own, services.common.secure.identity_of)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -97,6 +105,8 @@ class BusOptions:
         check_chunk(self.cabin, "cabin id")
         for e in (self.connect or ()) + (self.listen or ()):
             check_endpoint(e)
+            if self.secure and not e.startswith("tls/"):
+                raise BusConfigError(f"--secure: every endpoint must be tls/HOST:PORT, got {e}")
 
 
 def _read_config_file(path: str) -> zenoh.Config:
@@ -132,16 +142,27 @@ def make_config(opts: BusOptions) -> zenoh.Config:
     """The zenoh.Config for ``opts``: file (if any) first, then minisim's defaults and the options."""
     cfg = _read_config_file(opts.zenoh_config) if opts.zenoh_config else zenoh.Config()
     from_file = opts.zenoh_config is not None
+    router_ep, listen_ep = ((SECURE_ROUTER_ENDPOINT, SECURE_LISTEN_ENDPOINT) if opts.secure
+                            else (DEFAULT_ROUTER_ENDPOINT, DEFAULT_LISTEN_ENDPOINT))
     _insert(cfg, "mode", opts.mode)
     if opts.connect is not None:
         _insert(cfg, "connect/endpoints", list(opts.connect))
     elif not from_file and opts.mode != "router":
-        _insert(cfg, "connect/endpoints", [DEFAULT_ROUTER_ENDPOINT])
+        _insert(cfg, "connect/endpoints", [router_ep])
     if opts.mode != "client":
         if opts.listen is not None:
             _insert(cfg, "listen/endpoints", list(opts.listen))
         elif not from_file:
-            _insert(cfg, "listen/endpoints", [DEFAULT_LISTEN_ENDPOINT])
+            _insert(cfg, "listen/endpoints", [listen_ep])
+    if opts.secure:
+        if not opts.identity:
+            raise BusConfigError("--secure: no identity given for this session")
+        try:
+            entries = secure.config_entries(opts.secure, opts.identity, listen=opts.mode != "client")
+        except secure.SecureError as exc:
+            raise BusConfigError(f"--secure: {exc}") from None
+        for k, v in entries:
+            _insert(cfg, k, v)
     if not from_file:
         _insert(cfg, "scouting/multicast/enabled", False)
         _insert(cfg, "scouting/gossip/enabled", True)
@@ -163,9 +184,12 @@ def open_session(opts: BusOptions) -> zenoh.Session:
         raise BusConfigError(f"cannot open Zenoh session: {' '.join(str(exc).split())}") from None
 
 
-def open_router(listen: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,), zenoh_config: str | None = None) -> zenoh.Session:
-    """Open a Zenoh session in router mode listening on ``listen`` (the discovery router)."""
-    return open_session(BusOptions(mode="router", listen=listen, connect=(), zenoh_config=zenoh_config))
+def open_router(listen: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,), zenoh_config: str | None = None,
+                secure_dir: str | None = None) -> zenoh.Session:
+    """Open a Zenoh session in router mode listening on ``listen`` (the discovery router); with ``secure_dir`` as
+    the ``router`` identity, over mutual TLS with access control."""
+    return open_session(BusOptions(mode="router", listen=listen, connect=(), zenoh_config=zenoh_config,
+                                   secure=secure_dir, identity="router" if secure_dir else None))
 
 
 # --- counters --------------------------------------------------------------------------------------
@@ -175,13 +199,14 @@ class _Counter:
     """Counts of one key in one node; updated from Zenoh threads under a lock."""
 
     __slots__ = ("_lock", "_snap_count", "_snap_t", "_t0", "count", "direction", "dropped", "key", "last_error",
-                 "nominal_hz", "rate")
+                 "nominal_hz", "rate", "rejected")
 
     def __init__(self, key: str, direction: str) -> None:
         self.key = key
         self.direction = direction
         self.count = 0
         self.dropped = 0
+        self.rejected = 0
         self.last_error = ""
         self.rate = 0.0
         self.nominal_hz = 0.0
@@ -193,11 +218,13 @@ class _Counter:
         with self._lock:
             self.count += 1
 
-    def bad(self, reason: str) -> bool:
-        """Count a drop; True the first time (so it is logged once per key)."""
+    def bad(self, reason: str, rejected: bool = False) -> bool:
+        """Count a drop (``rejected``: of a valid sample already counted); True the first time (so it is logged once
+        per key)."""
         with self._lock:
             first = self.dropped == 0
             self.dropped += 1
+            self.rejected += rejected
             self.last_error = reason
             return first
 
@@ -211,7 +238,7 @@ class _Counter:
                     self._snap_t, self._snap_count = now, self.count
             return KeyStats(key=self.key, direction=self.direction, count=self.count,
                             rate_hz=max(self.rate, 0.0), nominal_hz=self.nominal_hz, dropped=self.dropped,
-                            last_error=self.last_error)
+                            rejected=self.rejected, last_error=self.last_error)
 
 
 # --- typed endpoints -------------------------------------------------------------------------------
@@ -225,13 +252,15 @@ def publisher_matched(pub: zenoh.Publisher) -> bool:
 
 
 class Publisher(Generic[M]):
-    """Publishes messages of one type on one key; stamps ``stamp_ns`` when the message has it at 0."""
+    """Publishes messages of one type on one key; stamps ``stamp_ns`` when the message has it at 0. Every sample
+    carries its source, ``<service>/<zenoh id>``, as its attachment: what a :class:`SourceLock` locks on to."""
 
-    def __init__(self, pub: zenoh.Publisher, key: str, cls: type[M], counter: _Counter) -> None:
+    def __init__(self, pub: zenoh.Publisher, key: str, cls: type[M], counter: _Counter, source: bytes = b"") -> None:
         self._pub = pub
         self.key = key
         self.cls = cls
         self._counter = counter
+        self._source = source or None
 
     def put(self, msg: M) -> None:
         if not isinstance(msg, self.cls):
@@ -239,7 +268,7 @@ class Publisher(Generic[M]):
         if getattr(msg, "stamp_ns", None) == 0:
             msg.stamp_ns = time.time_ns()  # type: ignore[attr-defined]
         try:
-            self._pub.put(messages.encode(msg))
+            self._pub.put(messages.encode(msg), attachment=self._source)
         except Exception as exc:  # a closed session while stopping, for example
             self._counter.bad(f"publish failed: {exc}")
             return
@@ -295,38 +324,114 @@ class Subscription:
             pass
 
 
+def source_of(sample: zenoh.Sample) -> str:
+    """The ``<service>/<zenoh id>`` a :class:`Publisher` attaches to every sample ("" when there is none)."""
+    att = sample.attachment
+    if att is None:
+        return ""
+    try:
+        return att.to_bytes().decode("utf-8", "replace")[:128]
+    except Exception:
+        return ""
+
+
+@dataclass(slots=True)
+class SourceLock:
+    """Take one key from one publisher: the first source (``<service>/<zid>``, see :class:`Publisher`) whose service
+    is ``service`` is locked on to; samples of every other source are counted (``ignored``) and dropped. A locked
+    source silent for ``release_s`` is let go, so a restarted service (a new zid) is taken again.
+
+    Without ``--secure`` the source is what the publisher says (it protects against a second instance or a
+    mistaken tool, not a hostile one); with it, Zenoh's access control decides who may put on the key at all."""
+
+    service: str
+    release_s: float = 1.0
+    locked: str = ""
+    last: float = -math.inf
+    ignored: int = 0
+    last_ignored: str = ""
+    changes: int = 0
+    log: logging.Logger | None = None
+    key: str = ""
+    """For the log lines (set by :meth:`Node.latest`)."""
+
+    def accept(self, source: str, now: float) -> bool:
+        if source == self.locked and source:
+            self.last = now
+            return True
+        if (not self.locked or now - self.last > self.release_s) and source.partition("/")[0] == self.service:
+            if self.log is not None:
+                was = f" (after {self.locked} fell silent)" if self.locked else ""
+                self.log.info("%s: locked onto %s%s", self.key, source, was)
+            self.locked, self.last = source, now
+            self.changes += 1
+            return True
+        self.ignored += 1
+        if source != self.last_ignored and self.log is not None:
+            self.log.warning("%s: ignoring samples from %s (locked onto %s)", self.key,
+                             source or "a source without an id", self.locked or "nobody: not a " + self.service)
+        self.last_ignored = source
+        return False
+
+
 class Mailbox(Subscription, Generic[M]):
-    """Newest valid message on a key (zenoh RingChannel(1)); decoding happens in the caller's thread.
+    """Newest valid message on a key. Every sample is decoded as it arrives (on Zenoh's thread), so each malformed
+    one is counted, not only those still newest when the owner looks (20 000 garbage samples in 0.19 s were once
+    counted as 78).
 
     ``get()`` returns the newest valid message received so far (or ``None``); ``age_s()`` how long ago it
-    arrived. A malformed newest sample is counted and dropped, and the previous valid message is kept.
+    arrived. A malformed sample is counted and dropped, and the previous valid message is kept. With ``lock``
+    only its source's samples are taken; with ``max_future_s`` a message stamped (``stamp_ns``) further ahead of
+    this machine's clock is dropped as from the future (it would otherwise win every "newest" comparison).
     """
 
-    def __init__(self, sub: Any, cls: type[M], counter: _Counter, logger: logging.Logger) -> None:
-        super().__init__(sub, counter)
+    def __init__(self, counter: _Counter, cls: type[M], logger: logging.Logger, wake: threading.Event | None = None,
+                 lock: SourceLock | None = None, max_future_s: float | None = None) -> None:
+        super().__init__(None, counter)
         self._cls = cls
+        self._dec = messages.decoder(cls)
         self._log = logger
+        self._wake = wake
+        self.lock = lock
+        self._future_ns = None if max_future_s is None else int(max_future_s * 1e9)
+        self.future = 0
         self._last: M | None = None
         self._last_mono = 0.0
 
-    def get(self) -> M | None:
-        sample = self._sub.try_recv()
-        if sample is not None:
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh's callback: never raises."""
+        try:
+            now = time.monotonic()
+            if self.lock is not None and not self.lock.accept(source_of(sample), now):
+                return
             try:
-                msg = messages.decode(sample.payload.to_bytes(), self._cls)
-            except DecodeError as exc:
-                if self._counter.bad(str(exc)):
-                    self._log.warning("dropping malformed payload on %s: %s", self.key, exc)
-            else:
-                self._last = msg
-                self._last_mono = time.monotonic()
-                self._counter.ok()
+                msg = self._dec.decode(sample.payload.to_bytes())
+            except Exception as exc:  # msgspec.DecodeError / ValidationError / ValueError
+                reason = f"invalid {self._cls.__name__}: {exc}"
+                if self._counter.bad(reason):
+                    self._log.warning("dropping malformed payload on %s: %s", self.key, reason)
+                return
+            if self._future_ns is not None and getattr(msg, "stamp_ns", 0) > time.time_ns() + self._future_ns:
+                self.future += 1
+                if self._counter.bad("stamped in the future"):
+                    self._log.warning("dropping a sample on %s stamped %.3f s in the future", self.key,
+                                      (getattr(msg, "stamp_ns", 0) - time.time_ns()) / 1e9)
+                return
+            self._last = msg
+            self._last_mono = now
+            self._counter.ok()
+            if self._wake is not None:
+                self._wake.set()
+        except Exception as exc:  # pragma: no cover - a bug here must not kill Zenoh's thread
+            self._counter.bad(f"mailbox failed: {type(exc).__name__}: {exc}")
+
+    def get(self) -> M | None:
         return self._last
 
     def reject(self, reason: str) -> bool:
         """Count a valid-looking message the node could not use (its core raised on it) as a drop; True the first
         time, so the caller logs it once."""
-        return self._counter.bad(reason)
+        return self._counter.bad(reason, rejected=True)
 
     def age_s(self) -> float:
         """Seconds since the newest valid message arrived (inf if none yet)."""
@@ -357,7 +462,10 @@ class Node:
         logger: logging.Logger | None = None,
     ) -> None:
         self.service = check_chunk(service, "service name")
-        self.opts = opts or BusOptions()
+        opts = opts or BusOptions()
+        if opts.secure and opts.identity is None:
+            opts = dataclasses.replace(opts, identity=secure.identity_of(self.service))
+        self.opts = opts
         self.keys = CabinKeys(self.opts.cabin)
         self.log = logger or logging.getLogger(f"minisim.{service}")
         self._own_session = session is None
@@ -372,6 +480,8 @@ class Node:
         self.stop_event = threading.Event()
         self._closed = False
         self._status_key = self.keys.status(self.service)
+        self.source = f"{self.service}/{self.session.zid()}"
+        """What this node's publishers attach to every sample (see :class:`SourceLock`)."""
         self._queryable = self.session.declare_queryable(self._status_key, self._on_status)
 
     # endpoints
@@ -391,7 +501,7 @@ class Node:
         counter = _Counter(key, "pub")
         counter.nominal_hz = nominal_hz
         self._counters.append(counter)
-        return Publisher(pub, key, cls, counter)
+        return Publisher(pub, key, cls, counter, self.source.encode())
 
     def subscriber(self, key: str, cls: type[M], handler: Callable[[M], None]) -> Subscription:
         """Call ``handler(msg)`` for every valid message on ``key``, in Zenoh's thread: keep it short."""
@@ -422,19 +532,24 @@ class Node:
         self._entities.append(sub)
         return Subscription(sub, counter)
 
-    def latest(self, key: str, cls: type[M], wake: threading.Event | None = None) -> Mailbox[M]:
-        """A mailbox holding the newest message on ``key`` (RingChannel(1): newest sample wins).
+    def latest(self, key: str, cls: type[M], wake: threading.Event | None = None, *, lock: SourceLock | None = None,
+               max_future_s: float | None = None) -> Mailbox[M]:
+        """A mailbox holding the newest valid message on ``key`` (see :class:`Mailbox` for ``lock`` and
+        ``max_future_s``).
 
-        With ``wake``, every arriving sample also sets that event (from Zenoh's thread, nothing else), so an
-        event-driven loop can ``wake.wait(timeout)`` and then ``get()`` the newest message in its own thread.
+        With ``wake``, every valid sample also sets that event (from Zenoh's thread), so an event-driven loop can
+        ``wake.wait(timeout)`` and then ``get()`` the newest message in its own thread.
         """
         counter = _Counter(key, "sub")
         self._counters.append(counter)
-        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        if lock is not None:
+            lock.log = lock.log or self.log
+            lock.key = lock.key or key
+        box = Mailbox(counter, cls, self.log, wake, lock, max_future_s)
+        sub = self.session.declare_subscriber(key, box.on_sample)
+        box._sub = sub
         self._entities.append(sub)
-        if wake is not None:
-            self._entities.append(self.session.declare_subscriber(key, lambda _sample: wake.set()))
-        return Mailbox(sub, cls, counter, self.log)
+        return box
 
     def ready(self) -> None:
         """Declare the liveliness token ``minisim/<cabin>/alive/<service>``: the service is up."""

@@ -101,14 +101,22 @@ def key_expr(value: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _priority(value: str) -> int:
-    try:
-        v = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid priority {value!r}") from None
-    if not 0 <= v <= 99:
-        raise argparse.ArgumentTypeError(f"must be 0..99, got {value!r}")
-    return v
+def int_in(lo: int, hi: int, what: str = "number") -> Callable[[str], int]:
+    """argparse type: an integer in [lo, hi], else a one-line reason naming ``what``."""
+
+    def parse_int(value: str) -> int:
+        try:
+            v = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {what} {value!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be {lo}..{hi}, got {value!r}")
+        return v
+
+    return parse_int
+
+
+_priority = int_in(0, 99, "priority")
 
 
 def add_realtime_argument(parser: argparse.ArgumentParser, what: str = "the loop") -> None:
@@ -147,6 +155,15 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="Zenoh json5 configuration file; the options above override its entries",
     )
+    g.add_argument(
+        "--secure",
+        metavar="DIR",
+        default=None,
+        help="the lab's certificates (minisim certs --out DIR): Zenoh over mutual TLS with access control; "
+             "endpoints are then tls/ (default tls/127.0.0.1:7447)",
+    )
+    g.add_argument("--identity", metavar="NAME", default=None,
+                   help="with --secure: whose certificate this session uses (default: the service's own)")
 
 
 def bus_options(args: argparse.Namespace) -> BusOptions:
@@ -157,6 +174,8 @@ def bus_options(args: argparse.Namespace) -> BusOptions:
         mode=args.mode or "peer",
         cabin=args.cabin or DEFAULT_CABIN,
         zenoh_config=args.zenoh_config,
+        secure=getattr(args, "secure", None),
+        identity=getattr(args, "identity", None),
     )
 
 
@@ -169,6 +188,8 @@ def bus_argv(opts: BusOptions) -> list[str]:
         argv += ["--listen", e]
     if opts.zenoh_config:
         argv += ["--zenoh-config", opts.zenoh_config]
+    if opts.secure:
+        argv += ["--secure", opts.secure]      # each child uses its own identity
     return argv
 
 

@@ -311,6 +311,8 @@ class SampleClock:
     max_catch_up: int
     last: float | None = None
     skipped: int = 0
+    restarts: int = 0
+    """Times the input's clock went back by more than ``max_catch_up`` steps and the clock started again from it."""
 
     def due(self, t: float) -> tuple[int, float]:
         """(steps to run now, the time to stamp the result with: ``t``, or the clock's own for a non-finite one)."""
@@ -321,6 +323,12 @@ class SampleClock:
         if not math.isfinite(t):
             t = self.last + self.dt
         n = round((t - self.last) / self.dt)
+        if n < -self.max_catch_up:
+            # the publisher restarted (or one sample came stamped far ahead): follow the clock as it is now. Waiting
+            # for it to catch up once froze the cueing for good after a single sample stamped t = 1e7
+            self.restarts += 1
+            self.last = t
+            return 1, t
         if n < 1:
             return 0, t
         if n > self.max_catch_up:

@@ -46,6 +46,9 @@ Phys = Annotated[float, msgspec.Meta(ge=-PHYS_LIMIT, le=PHYS_LIMIT)]
 
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=PHYS_LIMIT)]
 
+Text = Annotated[str, msgspec.Meta(max_length=256)]
+"""A short free text (a reason, an identity): logged and carried in ``drives/state``, so bounded."""
+
 
 def _float_fields(cls: type) -> tuple[tuple[str, str], ...]:
     """(name, kind) of the fields that hold floats: 'f' float, 'o' optional float, 'l' list, 'd' dict values."""
@@ -332,6 +335,11 @@ class DrivesState(Message, kw_only=True):
     """``seq`` of the last ``gateway_can/command`` answered (acknowledgement for its sender)."""
     command_refused: str = ""
     """Why that command was not carried out (e.g. 'resume refused in mode fault'); empty when it was."""
+    estop_seq: int = 0
+    """``seq`` of the newest ``safety/estop`` message the gateway took (its sender waits for this echo: a
+    ``drives/state`` that merely says ``estop`` proves nothing about *its* request)."""
+    estop_refused: str = ""
+    """Why that e-stop message was not carried out (a release from a sender who is not an operator)."""
 
 
 class EStop(Message, kw_only=True):
@@ -339,8 +347,12 @@ class EStop(Message, kw_only=True):
 
     active: bool = True
     """True to stop; False to release (the gateway still needs a reset command to run again)."""
-    reason: str = ""
+    reason: Text = ""
     """Who or what pressed it."""
+    seq: Annotated[int, msgspec.Meta(ge=0)] = 0
+    """Chosen by the sender (a fresh one per request); ``drives/state.estop_seq`` echoes it. 0: no echo wanted."""
+    sender: Text = ""
+    """The sender's identity: anyone may press; only an operator identity may release."""
 
 
 class GatewayCommand(Message, kw_only=True):
@@ -352,8 +364,11 @@ class GatewayCommand(Message, kw_only=True):
     to neutral and hold; 'resume': track setpoints again after neutral/hold; 'hold': stop where it is."""
     seq: Annotated[int, msgspec.Meta(ge=1)] = 1
     """Increasing per sender; the gateway ignores a seq it has already carried out."""
-    reason: str = ""
+    reason: Text = ""
     """Who asked and why (logged by the gateway)."""
+    sender: Text = ""
+    """The sender's identity: ``reset`` and ``resume`` (which move the platform) are taken only from an operator
+    identity; ``neutral`` and ``hold`` (which stop it) from anyone."""
 
 
 # --- traffic ---------------------------------------------------------------------------------------
@@ -464,7 +479,10 @@ class KeyStats(Part, kw_only=True):
     """The rate the publisher is meant to keep [Hz] (what the run's verdict compares with); 0: no fixed rate
     (commands, events) or a subscriber."""
     dropped: int = 0
-    """Malformed payloads dropped (subscribers) or publish errors (publishers)."""
+    """Samples dropped: malformed ones and, of the valid ones, those the service could not use (``rejected``)
+    (subscribers); publish errors (publishers). Samples received = count + dropped − rejected."""
+    rejected: int = 0
+    """Valid samples (in ``count``) that the service's core could not take, also counted in ``dropped``."""
     last_error: str = ""
 
 

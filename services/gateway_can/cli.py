@@ -3,11 +3,14 @@
 Both publish repeatedly (every 50 ms) until the gateway acknowledges on ``drives/state`` — a sample published
 in the first milliseconds between two peers can be lost, so one put is not enough:
 
-* ``estop`` — ``safety/estop`` active until ``drives/state.estop`` is True (the quick stop is latched);
-  ``estop --release`` — inactive until the gateway's status shows the e-stop input released
-  (``estop_active`` False; the latch itself stays until ``command reset``);
-* ``command reset|neutral|resume|hold`` — ``gateway_can/command`` with a fresh ``seq`` (milliseconds since the
-  epoch: increasing across invocations) until ``drives/state.command_seq`` equals it.
+* ``estop`` — ``safety/estop`` active, with a fresh ``seq``, until the gateway's ``drives/state.estop_seq`` echoes
+  it with the quick stop latched; ``estop --release`` — inactive until echoed (the latch itself stays until
+  ``command reset``); a release the gateway refused exits 1 with its reason;
+* ``command reset|neutral|resume|hold`` — ``gateway_can/command`` with a fresh ``seq`` (increasing across
+  invocations) until ``drives/state.command_seq`` equals it.
+
+Both send as the ``operator`` identity and believe only the ``drives/state`` of the gateway (the first
+``gateway_can`` source, services.common.bus.SourceLock) echoing their own request.
 
 Exit 0 on the acknowledgement (the gateway's mode is printed), 1 on ``--timeout`` with a one-line reason,
 2 on bad input.
@@ -16,16 +19,21 @@ Exit 0 on the acknowledgement (the gateway's mode is printed), 1 on ``--timeout`
 from __future__ import annotations
 
 import argparse
+import logging
+import secrets
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 
-from services.common.bus import Node, query_one
+from services.common.bus import Node, SourceLock
 from services.common.cli import Parser, add_bus_arguments, bus_options, dispatch, parse, run_cli, setup_logging
-from services.common.messages import DrivesState, EStop, GatewayCommand, Status
+from services.common.messages import DrivesState, EStop, GatewayCommand
 
 REPEAT_S = 0.05
+OPERATOR = "operator"
+"""This CLI's identity: its node's name (the certificate it uses with --secure) and the ``sender`` of what it sends,
+one of the gateway's ``operators``."""
 
 
 def _timeout(value: str) -> float:
@@ -47,17 +55,14 @@ def _parser(prog: str, description: str) -> Parser:
     return p
 
 
-def _repeat_until(node: Node, send: Callable[[], None], acked: Callable[[DrivesState | None], bool],
+def _repeat_until(node: Node, send: Callable[[], None], acked: Callable[[DrivesState], bool],
                   timeout: float) -> DrivesState | None:
-    """Send every REPEAT_S until ``acked(newest drives/state)``; returns that state, None on timeout."""
-    newest: list[DrivesState] = []
+    """Send every REPEAT_S until ``acked(newest drives/state)``; returns that state, None on timeout. Only the
+    gateway's own states count: the first ``gateway_can`` source is locked on to (a fake ``drives/state`` once
+    made ``estop`` report a latched e-stop with no gateway running), and ``acked`` looks for the echo of this
+    request's own ``seq``, which no earlier state can carry."""
     changed = threading.Event()
-
-    def on_state(m: DrivesState) -> None:
-        newest[:] = [m]
-        changed.set()
-
-    node.subscriber(node.keys.drives_state, DrivesState, on_state)
+    box = node.latest(node.keys.drives_state, DrivesState, wake=changed, lock=SourceLock("gateway_can"))
     deadline = time.monotonic() + timeout
     next_send = 0.0
     while True:
@@ -69,9 +74,14 @@ def _repeat_until(node: Node, send: Callable[[], None], acked: Callable[[DrivesS
             next_send = now + REPEAT_S
         changed.wait(max(0.0, min(next_send, deadline) - now))
         changed.clear()
-        m = newest[0] if newest else None
+        m = box.get()
         if m is not None and acked(m):
             return m
+
+
+def _fresh_seq() -> int:
+    """Increasing across invocations (milliseconds since the epoch) and unguessable in its low bits."""
+    return (time.time_ns() // 1_000_000) * 1024 + secrets.randbelow(1024)
 
 
 def estop_main(argv: Sequence[str] | None, prog: str) -> int:
@@ -81,22 +91,24 @@ def estop_main(argv: Sequence[str] | None, prog: str) -> int:
 
     def body() -> int:
         setup_logging(False)
-        with Node("gateway_cli", bus_options(args)) as node:
+        logging.getLogger("minisim").setLevel(logging.WARNING)    # the answer is the one line printed
+        with Node(OPERATOR, bus_options(args)) as node:
             pub = node.publisher(node.keys.estop, EStop)
-            msg = EStop(active=not args.release, reason=args.reason or ("cli release" if args.release else "cli"))
-            status_key = node.keys.status("gateway_can")
-
-            def acked(m: DrivesState | None) -> bool:
-                if not args.release:
-                    return m is not None and m.estop
-                st = query_one(node.session, status_key, Status, 0.5)
-                return st is not None and st.extra.get("estop_active") is False
-
-            state = _repeat_until(node, lambda: pub.put(msg), acked, args.timeout)
+            seq = _fresh_seq()
+            msg = EStop(active=not args.release, reason=args.reason or ("cli release" if args.release else "cli"),
+                        seq=seq, sender=OPERATOR)
+            state = _repeat_until(node, lambda: pub.put(msg), lambda m: m.estop_seq == seq, args.timeout)
+            what = "release" if args.release else "e-stop"
             if state is None:
-                what = "release" if args.release else "e-stop"
                 print(f"{prog}: no acknowledgement of the {what} from the gateway within {args.timeout:g} s "
                       "(is minisim-gateway-can running on this cabin?)", file=sys.stderr)
+                return 1
+            if state.estop_refused:
+                print(f"{prog}: {state.estop_refused}", file=sys.stderr)
+                return 1
+            if not args.release and not state.estop:
+                print(f"{prog}: the gateway took the e-stop but reports it not latched (mode {state.mode})",
+                      file=sys.stderr)
                 return 1
             print(f"gateway mode {state.mode}, e-stop latched: {state.estop}"
                   + (" (send `command reset` to re-enable)" if args.release and state.estop else ""))
@@ -112,12 +124,12 @@ def command_main(argv: Sequence[str] | None, prog: str) -> int:
 
     def body() -> int:
         setup_logging(False)
-        with Node("gateway_cli", bus_options(args)) as node:
+        logging.getLogger("minisim").setLevel(logging.WARNING)    # the answer is the one line printed
+        with Node(OPERATOR, bus_options(args)) as node:
             pub = node.publisher(node.keys.gateway_command, GatewayCommand)
-            seq = time.time_ns() // 1_000_000
-            msg = GatewayCommand(command=args.command, seq=seq, reason=args.reason or "cli")
-            state = _repeat_until(node, lambda: pub.put(msg), lambda m: m is not None and m.command_seq == seq,
-                                  args.timeout)
+            seq = _fresh_seq()
+            msg = GatewayCommand(command=args.command, seq=seq, reason=args.reason or "cli", sender=OPERATOR)
+            state = _repeat_until(node, lambda: pub.put(msg), lambda m: m.command_seq == seq, args.timeout)
             if state is None:
                 print(f"{prog}: no acknowledgement of {args.command} (seq {seq}) from the gateway within "
                       f"{args.timeout:g} s (is minisim-gateway-can running on this cabin?)", file=sys.stderr)

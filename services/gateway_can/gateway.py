@@ -114,6 +114,17 @@ class GatewayOptions:
     skipped cycles' motion at burst speed. Skipped cycles are counted in
     ``missed_syncs``, late ones in status (``late_syncs``)."""
 
+    source_release: float = 1.0
+    """[s] a setpoint source silent this long is let go, and the next instance of its service is locked on to (a
+    restarted cueing); meanwhile the watchdog has long taken the axis to neutral, and only ``resume`` moves it."""
+    operators: tuple[str, ...] = ("operator",)
+    """Identities (``sender``) from which an e-stop release, ``reset`` and ``resume`` are taken: what moves the
+    platform again. Anyone may press the e-stop or ask for ``neutral`` or ``hold``. With ``--secure`` Zenoh's
+    access control lets only the operator's and the gateway's certificates put on those keys at all."""
+    future_tolerance: float = 0.05
+    """[s] a setpoint stamped further ahead of the gateway's wall clock is dropped (machines of a lab keep their clocks
+    within a millisecond with NTP/PTP; a sample from the future would win every "newest" comparison)."""
+
     @property
     def dt(self) -> float:
         return 1.0 / self.sync_hz
@@ -350,6 +361,10 @@ class Gateway:
         self.command_seq = 0
         self.command_refused = ""
         """Why the command ``command_seq`` was not carried out; empty when it was (drives/state carries it)."""
+        self.estop_seq = 0
+        self.estop_refused = ""
+        self.refused_senders = 0
+        """E-stop releases and commands refused because their sender is not an operator."""
         self.last_command = ""
         self.note = ""
         self._done: collections.deque[int] = collections.deque(maxlen=256)
@@ -630,7 +645,23 @@ class Gateway:
                     self._commands_queued -= 1
                 self._on_command(msg)
 
+    def _not_operator(self, sender: str, what: str) -> str:
+        """The refusal of ``what`` from ``sender``, or "" when ``sender`` is an operator."""
+        if sender in self.opts.operators:
+            return ""
+        self.refused_senders += 1
+        why = f"{what} refused: {sender or 'an anonymous sender'} is not an operator ({', '.join(self.opts.operators)})"
+        self.log(why)
+        return why
+
     def _on_estop(self, e: EStop) -> None:
+        if e.seq:
+            self.estop_seq = e.seq
+        self.estop_refused = ""
+        if not e.active and self.estop_active:
+            self.estop_refused = self._not_operator(e.sender, "e-stop release")
+            if self.estop_refused:
+                return
         if e.active:
             self.estop_active = True
             if not self.estop:
@@ -649,7 +680,12 @@ class Gateway:
         self.command_seq = c.seq
         self.command_refused = ""
         self.last_command = f"{c.command} (seq {c.seq}{': ' + c.reason if c.reason else ''})"
-        self.log(f"command {self.last_command} in mode {self.mode}")
+        self.log(f"command {self.last_command} from {c.sender or 'an anonymous sender'} in mode {self.mode}")
+        if c.command in ("reset", "resume"):
+            refused = self._not_operator(c.sender, c.command)
+            if refused:
+                self.note = self.command_refused = refused
+                return
         if c.command == "reset":
             if self.estop_active:
                 self.note = self.command_refused = "reset refused: the e-stop is still active"
@@ -725,7 +761,8 @@ class Gateway:
         sync = rail.fb_cycle if rail is not None and rail.fb_cycle >= 0 else self.master.sync_count
         return DrivesState(t=t, stamp_ns=stamp_ns, axes=axes, mode=self.mode, fault=self.fault,
                            sync_count=sync, missed_syncs=missed, estop=self.estop,
-                           command_seq=self.command_seq, command_refused=self.command_refused)
+                           command_seq=self.command_seq, command_refused=self.command_refused,
+                           estop_seq=self.estop_seq, estop_refused=self.estop_refused)
 
     def figures(self) -> dict[str, float | int | str | bool]:
         out: dict[str, float | int | str | bool] = {
@@ -733,7 +770,8 @@ class Gateway:
             "command_seq": self.command_seq, "last_command": self.last_command, "note": self.note,
             "sync_count": self.master.sync_count,
             "faults_seen": " | ".join(self.faults_seen), "watchdog_trips": self.watchdog_trips,
-            "commands_dropped": self.commands_dropped,
+            "commands_dropped": self.commands_dropped, "estop_seq": self.estop_seq, "estop_refused": self.estop_refused,
+            "refused_senders": self.refused_senders,
             "running_after_s": round(self.running_after * self.opts.dt, 3) if self.running_after is not None else -1.0,
         }
         for mode, periods in self.mode_periods.items():

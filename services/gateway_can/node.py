@@ -33,7 +33,7 @@ import can
 import numpy as np
 
 from services.common import rates
-from services.common.bus import Mailbox, Node
+from services.common.bus import Mailbox, Node, SourceLock
 from services.common.canbus import drain
 from services.common.loop import RateLoop, go_realtime, percentile_stats
 from services.common.messages import (
@@ -106,15 +106,25 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
     o = gw.opts
     stop_ev = stop or node.stop_event
     keys = node.keys
+    # each setpoint key from the one instance locked on to (the others counted and ignored), nothing stamped ahead of
+    # this clock: a second publisher stamping 50 ms ahead once took the rail from cueing
+    locks = {name: SourceLock(service, release_s=o.source_release)
+             for name, service in (("rail", "cueing"), ("seat", "seat"), ("wheel", "haptics"), ("vehicle", "vehicle"))}
+
+    def locked_box(key: str, cls: type[Any], name: str) -> Mailbox[Any]:
+        return node.latest(key, cls, lock=locks[name], max_future_s=o.future_tolerance)
+
     boxes: dict[str, tuple[Mailbox[Any], Callable[[Any], tuple[float, float | None, float]]]] = {
-        "rail": (node.latest(keys.platform_setpoint, PlatformSetpoint), _platform_value),
-        "seat": (node.latest(keys.seat_setpoint, SeatSetpoint), _seat_value),
+        "rail": (locked_box(keys.platform_setpoint, PlatformSetpoint, "rail"), _platform_value),
+        "seat": (locked_box(keys.seat_setpoint, SeatSetpoint, "seat"), _seat_value),
     }
     if wheel is None:
-        boxes["wheel"] = (node.latest(keys.haptics_torque, HapticsTorque), _torque_value)
+        boxes["wheel"] = (locked_box(keys.haptics_torque, HapticsTorque, "wheel"), _torque_value)
         vehicle = tpub = None
+        del locks["vehicle"]
     else:
-        vehicle = node.latest(keys.vehicle_state, VehicleState)
+        del locks["wheel"]
+        vehicle = locked_box(keys.vehicle_state, VehicleState, "vehicle")
         tpub = node.publisher(keys.haptics_torque, HapticsTorque, nominal_hz=o.sync_hz / o.state_every)
     node.subscriber(keys.estop, EStop, gw.put)
     node.subscriber(keys.gateway_command, GatewayCommand, gw.put)
@@ -151,6 +161,9 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             bus_rates["bus_load"] = (bits - bus_mark[2]) / span / bitrate
             bus_mark[:] = [now, frames, bits]
         out.update(latency.figures())
+        for name, lk in locks.items():
+            out[f"source_{name}"] = lk.locked
+            out[f"foreign_samples_{name}"] = lk.ignored
         out["frames_per_s"] = round(bus_rates["frames_per_s"], 1)
         out["bus_load"] = round(bus_rates["bus_load"], 4)
         if drives is not None:

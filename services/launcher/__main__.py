@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "status": ("services.launcher.status", "status_main", "list alive services and their status"),
     "report": ("services.launcher.report", "report_main", "HTML report of a run folder or a recording"),
     "cosim": ("services.cosim.__main__", "main", "the whole cabin in lock-step, faster than real time, into MCAP"),
+    "certs": ("services.launcher.certs", "main", "a lab CA and one certificate per identity, for --secure"),
 }
 
 # Offline tools of the services, `minisim <name> ...` → services.<name>.cli:main(argv, prog)

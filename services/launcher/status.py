@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
@@ -94,6 +95,8 @@ def status_main(argv: Sequence[str] | None = None, prog: str = "minisim status")
 
     def body() -> int:
         opts = bus_options(args)
+        if opts.secure and opts.identity is None:
+            opts = dataclasses.replace(opts, identity="display")     # it only watches
         session = open_session(opts)
         try:
             alive, statuses, errors = collect(session, opts.cabin, args.timeout)

@@ -14,6 +14,7 @@ otherwise 1 and the failing services are named. ``<out>/up.json`` records what h
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -32,7 +33,14 @@ import zenoh
 from rich.console import Console
 from rich.live import Live
 
-from services.common.bus import DEFAULT_ROUTER_ENDPOINT, BusOptions, check_endpoint, open_router, open_session
+from services.common.bus import (
+    DEFAULT_ROUTER_ENDPOINT,
+    SECURE_ROUTER_ENDPOINT,
+    BusOptions,
+    check_endpoint,
+    open_router,
+    open_session,
+)
 from services.common.cli import (
     Parser,
     UsageError,
@@ -117,8 +125,9 @@ def up_parser(prog: str = "minisim up") -> Parser:
                    help="wait up to S seconds for the gateway's running before starting the driver (15)")
     p.add_argument("--stop-timeout", type=positive_float, default=10.0, metavar="S",
                    help="after SIGTERM, wait S seconds before SIGKILL (10)")
-    p.add_argument("--router-listen", metavar="ENDPOINT", default=DEFAULT_ROUTER_ENDPOINT,
-                   help=f"where the hosted discovery router listens ({DEFAULT_ROUTER_ENDPOINT})")
+    p.add_argument("--router-listen", metavar="ENDPOINT", default=None,
+                   help=f"where the hosted discovery router listens ({DEFAULT_ROUTER_ENDPOINT}; with --secure "
+                        f"{SECURE_ROUTER_ENDPOINT})")
     p.add_argument("--no-router", action="store_true",
                    help="do not host a router (one runs elsewhere: give --connect)")
     p.add_argument("--no-live", action="store_true", help="no live table, print events as lines")
@@ -160,7 +169,12 @@ class Supervisor:
         self.alive_changed = threading.Condition()
         self.children: list[Child] = []
         self.missing: list[ServiceSpec] = []
-        self.opts: BusOptions = bus_options(args)
+        opts = bus_options(args)
+        if opts.secure and opts.identity is None:
+            opts = dataclasses.replace(opts, identity="up")     # its own status session (without the router)
+        self.opts: BusOptions = opts
+        if args.router_listen is None:
+            args.router_listen = SECURE_ROUTER_ENDPOINT if opts.secure else DEFAULT_ROUTER_ENDPOINT
         self.keys = CabinKeys(self.opts.cabin)
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.out = Path(args.out) if args.out else Path("runs") / stamp
@@ -182,7 +196,7 @@ class Supervisor:
         if not self.args.no_router and self.opts.connect is None:
             child_opts = BusOptions(connect=(self.args.router_listen,), listen=self.opts.listen,
                                     mode=self.opts.mode, cabin=self.opts.cabin,
-                                    zenoh_config=self.opts.zenoh_config)
+                                    zenoh_config=self.opts.zenoh_config, secure=self.opts.secure)
         self.child_opts = child_opts
         bus = bus_argv(child_opts)
         logs = self.out / "logs"
@@ -233,7 +247,7 @@ class Supervisor:
 
     def open_bus(self) -> None:
         if not self.args.no_router:
-            self.router = open_router((self.args.router_listen,), None)
+            self.router = open_router((self.args.router_listen,), None, self.opts.secure)
             self.session = self.router
         else:
             self.session = open_session(self.opts)
@@ -247,6 +261,13 @@ class Supervisor:
         if not any(c.name == "gateway_can" for c in self.children):
             return []
         return [c for c in self.children if c.name == "driver"]
+
+    def drive_chain(self) -> list[Child]:
+        """Children started once every other one is alive: the drives and their master. Booted while seven other
+        processes were importing their libraries, the emulated drives (their own process) went silent for
+        100 ms now and then and the gateway faulted at boot ("heartbeat lost"): a real drive's firmware never
+        starves, an emulator sharing two cores does."""
+        return [c for c in self.children if c.name in ("drives", "gateway_can")]
 
     def start_children(self, subset: list[Child] | None = None) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -541,7 +562,11 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
             raise UsageError(f"--nice must be -20..19, got {args.nice}")
         if args.duration < 0:
             raise UsageError(f"--duration must be >= 0, got {args.duration}")
+        if args.router_listen is None:
+            args.router_listen = SECURE_ROUTER_ENDPOINT if args.secure else DEFAULT_ROUTER_ENDPOINT
         check_endpoint(args.router_listen)
+        if args.secure and not args.router_listen.startswith("tls/"):
+            raise UsageError(f"--secure: the router must listen on tls/HOST:PORT, got {args.router_listen}")
         sup = Supervisor(args, prog)
         sup.plan()
         if sup.missing:
@@ -558,8 +583,13 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
             raise UsageError(f"cannot host the router on {args.router_listen}: {exc}") from None
         try:
             held = sup.held()
-            sup.start_children([c for c in sup.children if c not in held])
-            sup.wait_alive()
+            chain = sup.drive_chain()
+            first = [c for c in sup.children if c not in held and c not in chain]
+            sup.start_children(first)
+            sup.wait_alive(first)
+            if chain:
+                sup.start_children(chain)
+                sup.wait_alive(chain)
             if held:
                 sup.wait_cabin_ready()
                 sup.start_children(held)

@@ -14,7 +14,9 @@ from services.common import messages
 from services.common.bus import (
     BusConfigError,
     BusOptions,
+    Mailbox,
     Node,
+    SourceLock,
     check_endpoint,
     make_config,
     open_router,
@@ -149,23 +151,106 @@ def test_handler_errors_are_counted_and_do_not_stop_the_subscriber(
         assert "negative torque" in sub.last_error
 
 
+def _wait_count(box: Mailbox[Any], wake: threading.Event, n: int) -> bool:
+    """Wait (on the mailbox's wake event) until ``box`` has counted ``n`` samples, valid or dropped."""
+    deadline = time.monotonic() + WAIT
+    while box.count + box.dropped < n:
+        if time.monotonic() > deadline:
+            return False
+        wake.wait(0.05)
+        wake.clear()
+    return True
+
+
 def test_latest_mailbox_holds_the_newest_valid_message(listen_opts: BusOptions, connect_opts: BusOptions) -> None:
     with Node("sink", listen_opts) as sink, Node("source", connect_opts) as source:
-        box = sink.latest(sink.keys.vehicle_state, messages.VehicleState)
+        wake = threading.Event()
+        box = sink.latest(sink.keys.vehicle_state, messages.VehicleState, wake=wake)
         assert box.get() is None and box.age_s() == float("inf")
-        # A plain subscriber on the same key tells us when the last sample has arrived (an event, not a sleep).
-        arrived = threading.Event()
-        sink.subscriber(sink.keys.vehicle_state, messages.VehicleState,
-                        lambda m: arrived.set() if m.t == 99.0 else None)
         pub = source.publisher(source.keys.vehicle_state, messages.VehicleState, block=True)
         assert pub.wait_for_subscribers(WAIT)
         for i in range(100):
             pub.put(messages.VehicleState(t=float(i), x=float(i)))
-        assert arrived.wait(WAIT)
+        assert _wait_count(box, wake, 100)
         newest = box.get()
-        assert newest is not None and newest.t == 99.0   # ring of one: older samples were overwritten
+        assert newest is not None and newest.t == 99.0   # newest sample wins
         assert box.get() is newest                       # nothing new: the same message again
         assert box.age_s() < WAIT
+
+
+def test_mailbox_counts_every_malformed_sample_received_not_only_the_newest(
+        listen_opts: BusOptions, connect_opts: BusOptions) -> None:
+    # a flood of 20 000 garbage samples in 0.19 s was once counted as 78 drops: the ring kept only the newest
+    with Node("sink", listen_opts) as sink, Node("source", connect_opts) as source:
+        wake = threading.Event()
+        box = sink.latest(sink.keys.vehicle_state, messages.VehicleState, wake=wake)
+        pub = source.session.declare_publisher(sink.keys.vehicle_state,
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
+        good = messages.encode(messages.VehicleState(t=1.0, x=5.0))
+        deadline = time.monotonic() + WAIT
+        while box.count == 0 and time.monotonic() < deadline:   # routes first, so nothing below is lost
+            pub.put(good)
+            wake.wait(0.05)
+        sent_bad = 0
+        for i in range(3000):
+            pub.put(b"\xff{garbage" if i % 3 else b'{"t": "soon"}')
+            sent_bad += 1
+        pub.put(messages.encode(messages.VehicleState(t=2.0, x=6.0)))
+        first_good = box.count
+        deadline = time.monotonic() + WAIT
+        while (box.dropped < sent_bad or box.count <= first_good) and time.monotonic() < deadline:
+            wake.wait(0.05)
+            wake.clear()
+        assert box.dropped == sent_bad
+        newest = box.get()
+        assert newest is not None and newest.t == 2.0 and newest.x == 6.0   # the valid one after the flood
+        pub.undeclare()
+
+
+def test_source_lock_takes_one_publisher_and_ignores_the_others(
+        listen_opts: BusOptions, connect_opts: BusOptions) -> None:
+    with Node("gateway_can", listen_opts) as gw, Node("cueing", connect_opts) as cue, \
+            Node("cueing", connect_opts) as intruder:
+        wake = threading.Event()
+        lock = SourceLock("cueing", release_s=60.0)
+        box = gw.latest(gw.keys.platform_setpoint, messages.PlatformSetpoint, wake=wake, lock=lock,
+                        max_future_s=0.05)
+        mine = cue.publisher(cue.keys.platform_setpoint, messages.PlatformSetpoint, block=True)
+        other = intruder.publisher(cue.keys.platform_setpoint, messages.PlatformSetpoint, block=True)
+        assert mine.wait_for_subscribers(WAIT) and other.wait_for_subscribers(WAIT)
+        deadline = time.monotonic() + WAIT
+        while box.count == 0 and time.monotonic() < deadline:
+            mine.put(messages.PlatformSetpoint(t=0.0, position=-0.27))
+            wake.wait(0.05)
+        assert lock.locked == cue.source
+        for i in range(50):           # the second instance stamps ahead and says it is cueing too
+            other.put(messages.PlatformSetpoint(t=10.0 + i, position=0.54))
+        # from the future (the locked source itself, its clock 1 s ahead): dropped, counted
+        mine.put(messages.PlatformSetpoint(t=1.0, position=0.3, stamp_ns=time.time_ns() + 1_000_000_000))
+        mine.put(messages.PlatformSetpoint(t=2.0, position=-0.25))
+        n = box.count
+        deadline = time.monotonic() + WAIT
+        while (box.count < n + 1 or lock.ignored < 50 or box.future < 1) and time.monotonic() < deadline:
+            wake.wait(0.05)
+            wake.clear()
+            if box.count < n + 1:
+                n = box.count
+        newest = box.get()
+        assert newest is not None and (newest.t, newest.position) == (2.0, -0.25)
+        assert lock.ignored == 50 and lock.locked == cue.source and box.future == 1
+
+
+def test_source_lock_lets_a_silent_source_go_and_takes_its_successor() -> None:
+    lock = SourceLock("cueing", release_s=1.0)
+    assert lock.accept("cueing/aa", 0.0)
+    assert not lock.accept("cueing/bb", 0.5) and not lock.accept("seat/cc", 0.55)
+    assert not lock.accept("", 0.6)
+    assert lock.accept("cueing/aa", 0.9)
+    assert not lock.accept("cueing/bb", 1.8)          # 0.9 s since aa's last sample
+    assert lock.accept("cueing/bb", 2.0)               # aa silent for 1.1 s: bb (a restarted cueing) is taken
+    assert not lock.accept("cueing/aa", 2.1)
+    assert not lock.accept("seat/cc", 10.0)            # bb silent, but another service's samples are never taken
+    assert (lock.locked, lock.ignored, lock.changes) == ("cueing/bb", 6, 2)
 
 
 def test_status_queryable_reports_rates_counts_and_extra(listen_opts: BusOptions, connect_opts: BusOptions) -> None:

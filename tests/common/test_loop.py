@@ -147,6 +147,13 @@ def test_sample_clock_steps_whole_periods_catches_up_and_skips_beyond_the_bound(
     assert c.due(1.15) == (1, 1.15)                # and it is on the sample's clock again
     n, t = c.due(float("nan"))                     # a non-finite stamp: one period on the clock's own time
     assert n == 1 and t == pytest.approx(1.16)
+    assert c.due(1.13)[0] == 0 and c.restarts == 0   # a little back (reordered): nothing
+    # one sample stamped far ahead, then the real clock again: followed at once, not waited for (a single
+    # t = 1e7 once froze the cueing for good), and the same when the publisher restarts from 0
+    assert c.due(1e7) == (5, 1e7) and c.skipped == 5 + round((1e7 - 1.16) / 0.01) - 5
+    assert c.due(1.17) == (1, 1.17) and c.restarts == 1
+    assert c.due(1.18) == (1, 1.18)
+    assert c.due(0.0) == (1, 0.0) and c.restarts == 2
 
 
 def test_a_loop_on_the_system_clock_sleeps_with_1_us_timer_slack_in_its_own_thread() -> None:

@@ -45,6 +45,8 @@ def test_router_is_the_eclipse_zenoh_image_with_multicast_off() -> None:
     assert cfg["scouting"]["multicast"]["enabled"] is False
     assert cfg["scouting"]["gossip"]["enabled"] is True
     assert "tcp/0.0.0.0:7447" in cfg["listen"]["endpoints"]
+    # published on this machine's loopback only: an open tcp router on the lab network lets anyone move the platform
+    assert router["ports"] == ["127.0.0.1:7447:7447"]
 
 
 @pytest.mark.parametrize(("name", "command"), service_commands())

@@ -24,7 +24,7 @@ import pytest
 from services.common import canbus
 from services.common.bus import BusOptions, Node, query_one
 from services.common.loop import RateLoop
-from services.common.messages import DriverInput, DrivesState, GatewayCommand, PlatformSetpoint, Status
+from services.common.messages import DriverInput, DrivesState, EStop, GatewayCommand, PlatformSetpoint, Status
 from services.drives import objects as ob
 from tests.conftest import ROOT, Proc, child_env, free_port
 
@@ -67,7 +67,7 @@ class Rig:
     def command(self, command: str) -> DrivesState:
         """Publish a command every 50 ms (on received states) until drives/state acknowledges its seq."""
         self.seq += 1
-        msg = GatewayCommand(command=command, seq=self.seq, reason="test")  # type: ignore[arg-type]
+        msg = GatewayCommand(command=command, seq=self.seq, reason="test", sender="operator")  # type: ignore[arg-type]
         n = [0]
 
         def acked(m: DrivesState) -> bool:
@@ -123,7 +123,8 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     can_args = ["--can-port", str(can_port)]
     trace = tmp_path_factory.mktemp("cabin") / "trace.csv"
     trace.write_text("t,throttle,brake,clutch,gear,buttons\n0,0.25,0.5,0.0,2,5\n")
-    with Node("test", BusOptions(listen=(ep,), connect=())) as node:
+    # the test's node plays cueing (the gateway takes setpoints only from the cueing source it locked on to)
+    with Node("cueing", BusOptions(listen=(ep,), connect=())) as node:
         node.subscriber(node.keys.driver_input, DriverInput, CABIN.append)
         drives = Proc([sys.executable, "-m", "services.drives", *can_args, "--connect", ep,
                        "--cabin-trace", str(trace)])
@@ -195,6 +196,15 @@ def test_estop_quick_stop_latched_until_release_and_reset(rig: Rig) -> None:
     assert rig.last.command_refused == "reset refused: the e-stop is still active"
     res = rig.cli("command", "reset")
     assert res.returncode == 1 and "refused by the gateway: reset refused: the e-stop is still active" in res.stderr
+    # a release from anyone but an operator is refused (it was once taken from an unauthenticated peer)
+    fake = rig.node.publisher(rig.node.keys.estop, EStop)
+    for _ in range(int(WAIT / 0.05)):                                  # repeated until taken, as the CLI does
+        fake.put(EStop(active=False, seq=77, sender="display"))
+        with rig.cond:
+            if rig.cond.wait_for(lambda: rig.last.estop_seq == 77, 0.05):
+                break
+    m = rig.last
+    assert "not an operator" in m.estop_refused and m.mode == "quick_stop"
     res = rig.cli("estop", "--release")
     assert res.returncode == 0, res.stderr
     assert rig.last.estop                                              # still latched
@@ -218,4 +228,29 @@ def test_cli_times_out_without_a_gateway() -> None:
         res = subprocess.run([sys.executable, "-m", "services.gateway_can.cli", "command", "hold", "--timeout", "0.5",
                               "--connect", ep], capture_output=True, text=True, timeout=60, env=child_env(), cwd=ROOT)
     assert res.returncode == 1 and "no acknowledgement" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_estop_cli_believes_only_the_gateways_echo_of_its_own_request() -> None:
+    """A fake ``drives/state`` saying "e-stop latched" once made the CLI report it with no gateway running. Here one
+    comes from a node calling itself the gateway, without the echo of the CLI's request: exit 1."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    with Node("gateway_can", BusOptions(listen=(ep,), connect=())) as liar:
+        pub = liar.publisher(liar.keys.drives_state, DrivesState)
+
+        def lie() -> None:
+            while not stop.wait(0.01):
+                pub.put(DrivesState(mode="quick_stop", estop=True, command_seq=1))
+
+        th = threading.Thread(target=lie)
+        th.start()
+        try:
+            res = subprocess.run([sys.executable, "-m", "services.gateway_can.cli", "estop", "--timeout", "1",
+                                  "--connect", ep], capture_output=True, text=True, timeout=60, env=child_env(),
+                                 cwd=ROOT)
+        finally:
+            stop.set()
+            th.join()
+    assert res.returncode == 1 and "no acknowledgement of the e-stop" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1

@@ -86,8 +86,8 @@ def run(c: DriveChain, n: int, sp: Callable[[float], Setpoints] | None = None,
     return n
 
 
-def command(c: DriveChain, name: str, seq: int) -> None:
-    c.gateway.put(GatewayCommand(command=name, seq=seq, reason="test"))  # type: ignore[arg-type]
+def command(c: DriveChain, name: str, seq: int, sender: str = "operator") -> None:
+    c.gateway.put(GatewayCommand(command=name, seq=seq, reason="test", sender=sender))  # type: ignore[arg-type]
 
 
 def running(c: DriveChain) -> int:
@@ -213,12 +213,18 @@ def test_watchdog_neutral_after_the_timeout_then_hold_and_resume(chain: DriveCha
     # hold stays; resume waits at neutral for a fresh setpoint
     run(c, 100, lambda t: stale)
     assert c.gateway.mode == "hold"
-    command(c, "resume", 1)
+    command(c, "resume", 1, sender="display")                         # resume moves the platform: operators only
     run(c, 2)
-    assert c.gateway.mode == "running" and c.gateway.command_seq == 1
-    command(c, "resume", 1)                                           # the same seq again: carried out once
+    assert c.gateway.mode == "hold" and c.gateway.command_refused.startswith("resume refused: display")
+    command(c, "resume", 2)
     run(c, 2)
-    assert c.gateway.last_command.startswith("resume (seq 1")
+    assert c.gateway.mode == "running" and c.gateway.command_seq == 2 and c.gateway.command_refused == ""
+    command(c, "resume", 2)                                           # the same seq again: carried out once
+    run(c, 2)
+    assert c.gateway.last_command.startswith("resume (seq 2")
+    command(c, "hold", 3, sender="display")                           # stopping it is anyone's right
+    run(c, 2)
+    assert c.gateway.mode == "hold" and c.gateway.command_refused == ""
 
 
 def test_estop_quick_stop_latched_until_release_and_reset(chain: DriveChain) -> None:
@@ -244,10 +250,21 @@ def test_estop_quick_stop_latched_until_release_and_reset(chain: DriveChain) -> 
     command(c, "reset", 1)
     run(c, 5)
     assert c.gateway.mode == "quick_stop" and c.gateway.command_seq == 1 and "refused" in c.gateway.note
-    c.gateway.put(EStop(active=False))
+    # an unauthenticated peer once released an operator's e-stop and reset the gateway: only an operator may
+    c.gateway.put(EStop(active=False, sender="display", seq=7))
+    run(c, 5)
+    assert c.gateway.estop_active and c.gateway.estop_seq == 7 and "not an operator" in c.gateway.estop_refused
+    c.gateway.put(EStop(active=False, seq=8))
+    run(c, 5)
+    assert c.gateway.estop_active and "an anonymous sender" in c.gateway.estop_refused
+    c.gateway.put(EStop(active=False, sender="operator", seq=9))
     run(c, 5)
     assert c.gateway.mode == "quick_stop" and c.gateway.estop and not c.gateway.estop_active   # still latched
-    command(c, "reset", 2)
+    assert c.gateway.estop_seq == 9 and c.gateway.estop_refused == "" and c.gateway.refused_senders == 2
+    command(c, "reset", 3, sender="cueing")
+    run(c, 5)
+    assert c.gateway.mode == "quick_stop" and c.gateway.command_refused.startswith("reset refused: cueing")
+    command(c, "reset", 4)
     run(c, 20_000, until=lambda: c.gateway.mode == "running")
     assert not c.gateway.estop
 

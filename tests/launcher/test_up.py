@@ -205,3 +205,48 @@ def test_services_do_not_outlive_a_killed_up(tmp_path: Path, procs: list[Proc]) 
     else:
         os.kill(child, 9)
         raise AssertionError("the service outlived its killed supervisor")
+
+
+def test_the_secure_stack_drives_end_to_end_and_only_the_operator_commands(tmp_path: Path, procs: list[Proc]) -> None:
+    """``minisim certs`` then ``minisim up --secure``: every service over mutual TLS with access control, the drive
+    works as without it; the operator's CLI is answered, the same CLI with a display's certificate is not even
+    delivered (the ACL refuses its put), and one without the lab's certificates cannot join at all."""
+    certs = tmp_path / "certs"
+    made = subprocess.run(minisim_cmd("certs", "--out", str(certs)), capture_output=True, text=True, timeout=120,
+                          env=child_env(), cwd=ROOT)
+    assert made.returncode == 0, made.stderr
+    ep = f"tls/127.0.0.1:{free_port()}"
+    out = tmp_path / "run"
+    p = Proc(minisim_cmd("up", "--out", str(out), "--secure", str(certs), "--router-listen", ep, "--no-live",
+                         "--duration", "15"), text=True)
+    procs.append(p)
+    seen: list[str] = []
+    assert p.p.stdout is not None
+    for line in p.p.stdout:
+        seen.append(line)
+        if line.startswith("all ") and "services alive" in line:
+            break
+    assert any(line.startswith("cabin ready: gateway running") for line in seen), "".join(seen)
+
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(minisim_cmd("gateway_can", "command", "resume", "--timeout", "3", "--connect", ep,
+                                          *args), capture_output=True, text=True, timeout=60, env=child_env(),
+                              cwd=ROOT)
+
+    operator = cli("--secure", str(certs))           # resume while running: delivered, answered as refused
+    assert operator.returncode == 1 and "refused by the gateway: resume refused in mode running" in operator.stderr
+    display = cli("--secure", str(certs), "--identity", "display")
+    assert display.returncode == 1 and "no acknowledgement" in display.stderr, display.stderr
+    outsider = cli()                                  # no certificate: the TLS handshake fails, nothing gets in
+    assert outsider.returncode == 1 and "no acknowledgement" in outsider.stderr, outsider.stderr
+    rest, err = p.p.communicate(timeout=200)
+    assert p.p.returncode == 0, "".join(seen) + rest + err
+    report = json.loads((out / "up.json").read_text())
+    assert report["ok"] is True, report["reasons"]
+    dc = report["verdict"]["drive_chain"]
+    assert dc["mode"] == "running" and dc["rail_max_abs_m"] > 0.01 and dc["rail_tracking_rms_m"] < 0.002
+    nominal = {k["key"]: k for k in report["verdict"]["keys"] if k["nominal_hz"] > 0}
+    for key in ("vehicle/state", "cueing/platform_setpoint", "seat/setpoint", "drives/state", "driver/input"):
+        assert nominal[f"minisim/cab0/{key}"]["within_10pct"], nominal[f"minisim/cab0/{key}"]
+    topics = {r.topic for r in read_messages(out / "recording.mcap", allow_truncated=False)}
+    assert {"minisim/world/traffic", "minisim/cab0/drives/state", "minisim/cab0/driver/input"} <= topics
