@@ -364,6 +364,8 @@ class Gateway:
         self.estop_seq = 0
         self.estop_refused = ""
         self.refused_senders = 0
+        self._last_said: tuple[str, str, str] = ("", "", "")
+        self._repeats = 0
         """E-stop releases and commands refused because their sender is not an operator."""
         self.last_command = ""
         self.note = ""
@@ -646,12 +648,14 @@ class Gateway:
                 self._on_command(msg)
 
     def _not_operator(self, sender: str, what: str) -> str:
-        """The refusal of ``what`` from ``sender``, or "" when ``sender`` is an operator."""
+        """The refusal of ``what`` from ``sender``, or "" when ``sender`` is an operator. Logged the first time
+        and every 100th (a peer repeating it would otherwise fill the log; ``refused_senders`` counts them all)."""
         if sender in self.opts.operators:
             return ""
-        self.refused_senders += 1
         why = f"{what} refused: {sender or 'an anonymous sender'} is not an operator ({', '.join(self.opts.operators)})"
-        self.log(why)
+        if self.refused_senders % 100 == 0:
+            self.log(f"{why} ({self.refused_senders + 1} refused so far)")
+        self.refused_senders += 1
         return why
 
     def _on_estop(self, e: EStop) -> None:
@@ -680,12 +684,19 @@ class Gateway:
         self.command_seq = c.seq
         self.command_refused = ""
         self.last_command = f"{c.command} (seq {c.seq}{': ' + c.reason if c.reason else ''})"
-        self.log(f"command {self.last_command} from {c.sender or 'an anonymous sender'} in mode {self.mode}")
         if c.command in ("reset", "resume"):
             refused = self._not_operator(c.sender, c.command)
             if refused:
                 self.note = self.command_refused = refused
                 return
+        # logged when it differs from the one before, and every 100th repeat (a flood of unique seqs cannot fill
+        # the log: 8 commands per cycle are taken at most)
+        said = (c.command, c.sender, self.mode)
+        self._repeats = self._repeats + 1 if said == self._last_said else 0
+        self._last_said = said
+        if self._repeats % 100 == 0:
+            self.log(f"command {self.last_command} from {c.sender or 'an anonymous sender'} in mode {self.mode}"
+                     + (f" ({self._repeats} repeats)" if self._repeats else ""))
         if c.command == "reset":
             if self.estop_active:
                 self.note = self.command_refused = "reset refused: the e-stop is still active"

@@ -539,3 +539,11 @@ def test_a_command_flood_is_bounded_and_counted_and_the_estop_still_gets_through
     assert c.gateway.mode == "quick_stop" and c.gateway.estop
     assert c.gateway.command_seq == MAX_COMMANDS_QUEUED        # the ones queued were answered, the rest never were
     assert int(c.gateway.figures()["commands_dropped"]) == 20_000 - MAX_COMMANDS_QUEUED
+    # a peer that keeps sending (unique seqs, within the per-cycle bound) cannot fill the gateway's log either
+    said: list[str] = []
+    c.gateway.log = said.append
+    for k in range(300):
+        c.gateway.put(GatewayCommand(command="reset", seq=100_000 + 2 * k, sender="display"))
+        c.gateway.put(GatewayCommand(command="hold", seq=100_001 + 2 * k, sender="display"))
+        run(c, 1)
+    assert c.gateway.refused_senders == 300 and len(said) <= 8, said
