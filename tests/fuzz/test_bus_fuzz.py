@@ -105,6 +105,7 @@ def test_every_bad_payload_is_counted_and_every_valid_one_taken(sink: tuple[Node
         sent["bad"] += n - len(expected)
 
     run()
+    print(f"{key}: {sent['ok'] + sent['bad']} payloads, {sent['bad']} refused and counted, {sent['ok']} taken")
     assert sent["ok"] + sent["bad"] >= PER_KEY, sent
     assert sent["ok"] > 0.05 * PER_KEY and sent["bad"] > 0.5 * PER_KEY, sent   # both kinds really exercised
     pub.close()
