@@ -16,8 +16,8 @@ from services.cueing.base import MotionLimits
 from services.cueing.maneuvers import PLATOON_PHASES, platoon
 
 NAME = "cueing"
-GOALS = {"classical": ("≥ 5 M/s", "≤ 20 µs"), "optimal": ("≥ 5 M/s", "≤ 20 µs"), "adaptive": ("≥ 200 k/s", ""),
-         "mpc": ("", "solve p99 ≤ 5 ms")}
+GOALS = {"none": ("", ""), "classical": ("≥ 5 M/s", "≤ 20 µs"), "optimal": ("≥ 5 M/s", "≤ 20 µs"),
+         "adaptive": ("≥ 200 k/s", ""), "mpc": ("", "solve p99 ≤ 5 ms")}
 
 
 def _trace(minutes: float, dt: float) -> np.ndarray:
@@ -60,7 +60,11 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
         ev = evaluate.evaluate(trace, cues, dt)
         sm = evaluate.summary(name, False, dt, trace, cues, ev, p.limits)
         rows.append(Row(NAME, f"{name} max |x|", round(float(sm["max_abs_position_m"]), 3), "m",  # type: ignore[arg-type]
-                        f"RMS perceived error {sm['rms_perceived_error_mps2']:.3f} m/s², "
+                        f"RMS perceived error {sm['rms_perceived_error_mps2']:.4f} m/s² "
+                        f"(no motion {sm['no_motion_rms_perceived_error_mps2']:.4f}), onset "
+                        f"{sm['onset_rms_perceived_error_mps2']:.3f} (no motion "
+                        f"{sm['no_motion_onset_rms_perceived_error_mps2']:.3f}), washout median "
+                        f"{sm['washout_s_median']:.1f} s, "
                         f"corr {sm['perceived_correlation']:.3f}, false cues {sm['false_cue_s']:.1f} s, "
                         f"{', '.join(f'{k} {v}' for k, v in figs.items())}"))
     return rows

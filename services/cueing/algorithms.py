@@ -1,6 +1,6 @@
 """The cueing algorithms by name, with one way to build their parameters and run them.
 
-Every algorithm module (classical, adaptive, optimal, mpc) follows the API of DESIGN.md: a frozen
+Every algorithm module (none, classical, adaptive, optimal, mpc) follows the API of DESIGN.md: a frozen
 ``…Params`` dataclass with ``dt``, ``tilt`` and ``limits`` fields, ``initial_state``, ``step`` and ``run``.
 """
 
@@ -17,7 +17,10 @@ from services.common.params import ConfigError, from_mapping, load_toml
 from services.cueing.base import MotionLimits
 from services.cueing.lti import FloatArray
 
-ALGORITHMS = ("classical", "adaptive", "optimal", "mpc")
+ALGORITHMS = ("none", "classical", "adaptive", "optimal", "mpc")
+"""``none``: no motion (the W-Off cabin), the baseline; then the four washout algorithms of the paper."""
+MOVING = ALGORITHMS[1:]
+"""The algorithms that move the platform (what ``compare`` runs beside the ``none`` baseline)."""
 
 
 @dataclass(frozen=True)

@@ -94,8 +94,8 @@ def compare_main(argv: Sequence[str] | None, prog: str) -> int:
                "paper's Figs. 10–22, summary.json and summary.md.")
     p.add_argument("input", metavar="INPUT.csv")
     p.add_argument("--report", required=True, metavar="DIR")
-    p.add_argument("--algorithms", default=",".join(algorithms.ALGORITHMS), metavar="A,B",
-                   help="subset to compare (default: all)")
+    p.add_argument("--algorithms", default=",".join(algorithms.MOVING), metavar="A,B",
+                   help="subset to compare (default: all that move; the no-motion baseline, none, is always run)")
     _add_common(p)
     args = parse(p, argv)
 
@@ -109,7 +109,8 @@ def compare_main(argv: Sequence[str] | None, prog: str) -> int:
         out = Path(args.report)
         out.mkdir(parents=True, exist_ok=True)
         results: dict[tuple[str, bool], tuple[FloatArray, dict[str, Any], Any]] = {}
-        runs = [(n, tilt) for tilt in (False, True) for n in names]
+        names = [n for n in names if n != "none"]
+        runs = [("none", False)] + [(n, tilt) for tilt in (False, True) for n in names]
         with Progress(transient=True) as progress:
             task = progress.add_task("cueing", total=len(runs))
             for n, tilt in runs:
@@ -134,13 +135,18 @@ def summary_markdown(summaries: list[dict[str, Any]], source: str, cond: str | N
             ("max |x| [m]", "max_abs_position_m", "{:.3f}"), ("max |v| [m/s]", "max_abs_velocity_mps", "{:.3f}"),
             ("max |a| [m/s²]", "max_abs_acceleration_mps2", "{:.2f}"), ("max |tilt| [°]", "max_abs_tilt_deg", "{:.2f}"),
             ("RMS f error [m/s²]", "rms_specific_force_error_mps2", "{:.3f}"),
-            ("RMS perceived error [m/s²]", "rms_perceived_error_mps2", "{:.3f}"),
+            ("RMS perceived error [m/s²]", "rms_perceived_error_mps2", "{:.4f}"),
+            ("no motion [m/s²]", "no_motion_rms_perceived_error_mps2", "{:.4f}"),
+            ("onset error [m/s²]", "onset_rms_perceived_error_mps2", "{:.4f}"),
+            ("onset, no motion [m/s²]", "no_motion_onset_rms_perceived_error_mps2", "{:.4f}"),
+            ("washout median/max [s]", "washout_s", "{}"),
             ("perceived corr.", "perceived_correlation", "{:.3f}"), ("false cues [s]", "false_cue_s", "{:.2f}")]
     lines = [f"# Motion cueing comparison — {source}", "",
              f"Condition: {cond or 'full rail'}; limits: {json.dumps(summaries[0]['limits']) if summaries else ''}",
              "", "| " + " | ".join(c[0] for c in cols) + " |", "|" + "---|" * len(cols)]
     for s in summaries:
-        lines.append("| " + " | ".join(f.format(s[k]) for _, k, f in cols) + " |")
+        row = dict(s, washout_s=f"{s['washout_s_median']:.1f}/{s['washout_s_max']:.1f}")
+        lines.append("| " + " | ".join(f.format(row[k]) for _, k, f in cols) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -163,7 +169,7 @@ def plot_comparison(trace: Trace, results: dict[tuple[str, bool], tuple[FloatArr
         ]
         for fname, ylabel, sim_attr, veh_attr, scale in panels:
             fig, ax = plt.subplots(figsize=(9, 3.6))
-            first = results[(names[0], tilt)][2]
+            first = results[("none", False)][2]
             ax.plot(t, getattr(first, veh_attr) * scale, color="black", lw=1.4, label="vehicle")
             for n in names:
                 ax.plot(t, getattr(results[(n, tilt)][2], sim_attr) * scale, lw=1.0, label=n)
@@ -182,7 +188,7 @@ def plot_comparison(trace: Trace, results: dict[tuple[str, bool], tuple[FloatArr
             table = results[(n, tilt)][0]
             axes[0].plot(t, table[:, 2], lw=1.0, label=n)
             axes[1].plot(t, np.degrees(table[:, 5]), lw=1.0, label=n)
-        lim = results[(names[0], tilt)][1]["limits"]
+        lim = results[("none", False)][1]["limits"]
         for sgn in (-1, 1):
             axes[0].axhline(sgn * lim["position_m"], color="red", lw=0.8, ls="--")
         axes[0].set_ylabel("rail position [m]")
@@ -325,9 +331,9 @@ def optimize_main(argv: Sequence[str] | None, prog: str) -> int:
 
 
 def synth_main(argv: Sequence[str] | None, prog: str) -> int:
-    p = Parser(prog=prog, description="Write a synthetic vehicle trace CSV (t, ax): the paper's square pulse or "
-               "a platooning drive.")
-    p.add_argument("--profile", choices=("platoon", "pulse"), default="platoon")
+    p = Parser(prog=prog, description="Write a vehicle trace CSV (t, ax): the paper's square pulse, a platooning "
+               "drive, or a real drive cycle (wltc3b: WLTC class 3b, UN GTR 15, 1800 s).")
+    p.add_argument("--profile", choices=("platoon", "pulse", "wltc3b"), default="platoon")
     p.add_argument("--rate", type=rate_hz, default=100.0, metavar="HZ")
     p.add_argument("--amplitude", type=finite_float, default=2.0, metavar="A", help="pulse amplitude [m/s²] (2)")
     p.add_argument("--length", type=positive_float, default=4.0, metavar="S", help="pulse length [s] (4)")
@@ -342,6 +348,10 @@ def synth_main(argv: Sequence[str] | None, prog: str) -> int:
         dt = 1.0 / args.rate
         if args.profile == "pulse":
             t, ax = maneuvers.square_pulse(dt, amplitude=args.amplitude, length=args.length)
+        elif args.profile == "wltc3b":
+            from services.cueing import drive_cycles
+
+            t, ax, _ = drive_cycles.wltc_class3b(dt)
         else:
             t, ax = maneuvers.platoon(dt)
         write_table(args.output, ("t", "ax"), np.column_stack([t, ax]))

@@ -27,6 +27,14 @@ opposite sign to the vehicle's, or exceeds it while the vehicle's does not. Thre
   frequencies of interest is 1, so its output is compared directly.
 
 ``false_cue_s`` counts the seconds flagged in either channel (a sample flagged in both counts once).
+
+Beside every figure, its baseline (issue 14): the cabin that does not move (``--algorithm none``) feels no
+longitudinal specific force, so its perceived error is the vehicle's perceived force itself —
+``no_motion_rms_perceived_error_mps2``, computed from the same run. Onsets: a change of the vehicle's specific
+force larger than ONSET_DELTA_MPS2 within ONSET_WITHIN_S starts one; ``onset_rms_perceived_error_mps2`` is the RMS
+perceived error over the ONSET_WINDOW_S after each (beside the no-motion figure over the same samples). Washout:
+after each onset's window, the time until the rail is back within WASHOUT_BAND_M of neutral (0 when it already
+is; a maneuver whose next one comes first counts as incomplete, with the time it had).
 """
 
 from __future__ import annotations
@@ -44,7 +52,9 @@ from services.cueing.vestibular import Vestibular, VestibularParams
 SUMMARY_KEYS = (
     "algorithm", "tilt", "rate_hz", "duration_s", "max_abs_position_m", "max_abs_velocity_mps",
     "max_abs_acceleration_mps2", "max_abs_tilt_deg", "max_abs_tilt_rate_dps", "rms_specific_force_error_mps2",
-    "rms_perceived_error_mps2", "perceived_correlation", "false_cue_s", "limits",
+    "rms_perceived_error_mps2", "no_motion_rms_perceived_error_mps2", "perceived_correlation", "false_cue_s",
+    "onsets", "onset_rms_perceived_error_mps2", "no_motion_onset_rms_perceived_error_mps2", "washout_s_median",
+    "washout_s_max", "washouts_incomplete", "limits",
 )
 """Keys of a SUMMARY.json, in order (issue 3)."""
 
@@ -109,6 +119,56 @@ def thresholds(vestibular: VestibularParams | None = None) -> tuple[float, float
     return v.otolith.K * v.force_threshold, v.rate_threshold
 
 
+ONSET_DELTA_MPS2 = 1.0  # [m/s²] a change of the vehicle's specific force larger than this ...
+ONSET_WITHIN_S = 0.5  # [s] ... within this long is an onset (issue 14)
+ONSET_WINDOW_S = 1.0  # [s] the onset figure's window after each onset
+WASHOUT_BAND_M = 0.01  # [m] "back at neutral" for the washout time
+
+
+def onsets(f_vehicle: FloatArray, dt: float) -> list[int]:
+    """Sample indices where an onset starts: the first sample whose specific force differs by more than
+    ONSET_DELTA_MPS2 from the one ONSET_WITHIN_S earlier; the next onset is looked for after its window."""
+    f = np.asarray(f_vehicle, dtype=np.float64)
+    k = max(1, round(ONSET_WITHIN_S / dt))
+    w = max(1, round(ONSET_WINDOW_S / dt))
+    if f.size <= k:
+        return []
+    big = np.flatnonzero(np.abs(f[k:] - f[:-k]) > ONSET_DELTA_MPS2) + k
+    out: list[int] = []
+    for i in big:
+        if not out or i >= out[-1] + w:
+            out.append(int(i))
+    return out
+
+
+def onset_mask(starts: list[int], n: int, dt: float) -> NDArray[np.bool_]:
+    """The samples of every onset window."""
+    mask = np.zeros(n, dtype=bool)
+    w = max(1, round(ONSET_WINDOW_S / dt))
+    for i in starts:
+        mask[i:i + w] = True
+    return mask
+
+
+def washout_times(x: FloatArray, starts: list[int], dt: float) -> tuple[list[float], int]:
+    """(time from the end of each onset window until |x| ≤ WASHOUT_BAND_M, count of incomplete ones: the next
+    onset or the end of the trace came first, their time up to it is in the list)."""
+    pos = np.abs(np.asarray(x, dtype=np.float64))
+    w = max(1, round(ONSET_WINDOW_S / dt))
+    times: list[float] = []
+    incomplete = 0
+    for j, i in enumerate(starts):
+        e = min(i + w, pos.size)
+        stop = starts[j + 1] if j + 1 < len(starts) else pos.size
+        back = np.flatnonzero(pos[e:stop] <= WASHOUT_BAND_M)
+        if back.size:
+            times.append(float(back[0] * dt))
+        elif stop > e:
+            times.append(float((stop - e) * dt))
+            incomplete += 1
+    return times, incomplete
+
+
 def _max_abs(x: FloatArray) -> float:
     return float(np.max(np.abs(x))) if x.size else 0.0
 
@@ -149,8 +209,20 @@ def summary(algorithm: str, tilt: bool, dt: float, ax_vehicle: FloatArray, cues:
         "max_abs_tilt_rate_dps": math.degrees(_max_abs(c[:, 4])),
         "rms_specific_force_error_mps2": _rms(ev.f_vehicle - ev.f_sim),
         "rms_perceived_error_mps2": _rms(ev.perceived_vehicle - ev.perceived_sim),
+        "no_motion_rms_perceived_error_mps2": _rms(ev.perceived_vehicle),
         "perceived_correlation": _correlation(ev.perceived_vehicle, ev.perceived_sim),
         "false_cue_s": float(np.count_nonzero(flagged) * dt),
-        "limits": {k: float(v) for k, v in limits.as_summary().items()},
     }
+    starts = onsets(ev.f_vehicle, dt)
+    win = onset_mask(starts, n, dt)
+    washes, incomplete = washout_times(c[:, 0], starts, dt)
+    out.update({
+        "onsets": len(starts),
+        "onset_rms_perceived_error_mps2": _rms((ev.perceived_vehicle - ev.perceived_sim)[win]),
+        "no_motion_onset_rms_perceived_error_mps2": _rms(ev.perceived_vehicle[win]),
+        "washout_s_median": float(np.median(washes)) if washes else 0.0,
+        "washout_s_max": max(washes, default=0.0),
+        "washouts_incomplete": incomplete,
+        "limits": {k: float(v) for k, v in limits.as_summary().items()},
+    })
     return out

@@ -24,7 +24,7 @@ def platoon_csv(tmp_path: Path) -> Path:
     return out
 
 
-@pytest.mark.parametrize("algorithm", ["classical", "adaptive", "optimal", "mpc"])
+@pytest.mark.parametrize("algorithm", ["none", "classical", "adaptive", "optimal", "mpc"])
 def test_replay_writes_the_documented_columns_and_summary(algorithm: str, platoon_csv: Path, tmp_path: Path) -> None:
     out, summ = tmp_path / "out.csv", tmp_path / "s.json"
     rc = main(["replay", str(platoon_csv), "--algorithm", algorithm, "--condition", "L-Off", "--rate", "100",
@@ -48,10 +48,15 @@ def test_compare_writes_a_readable_report(platoon_csv: Path, tmp_path: Path) -> 
     rep = tmp_path / "report"
     assert main(["compare", str(platoon_csv), "--report", str(rep), "--algorithms", "classical,optimal"]) == 0
     summaries = json.loads((rep / "summary.json").read_text())
-    assert [(s["algorithm"], s["tilt"]) for s in summaries] == [("classical", False), ("optimal", False),
-                                                                 ("classical", True), ("optimal", True)]
+    assert [(s["algorithm"], s["tilt"]) for s in summaries] == [("none", False), ("classical", False),
+                                                                 ("optimal", False), ("classical", True),
+                                                                 ("optimal", True)]
+    # the no-motion baseline beside every algorithm, measured in the same run
+    assert len({s["no_motion_rms_perceived_error_mps2"] for s in summaries}) == 1
+    assert summaries[0]["rms_perceived_error_mps2"] == summaries[0]["no_motion_rms_perceived_error_mps2"]
     md = (rep / "summary.md").read_text()
-    assert "| classical | False |" in md and "| optimal | True |" in md
+    assert "| none | False |" in md and "| classical | False |" in md and "| optimal | True |" in md
+    assert "no motion [m/s²]" in md
     for name in ("specific_force", "otolith", "canal", "position"):
         for tag in ("tilt", "no_tilt"):
             assert (rep / f"{name}_{tag}.png").read_bytes()[:4] == b"\x89PNG"

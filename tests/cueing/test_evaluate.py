@@ -133,13 +133,17 @@ def test_summary_keys_and_types_are_json_ready() -> None:
     assert set(s) == {"algorithm", "tilt", "rate_hz", "duration_s", "max_abs_position_m", "max_abs_velocity_mps",
                       "max_abs_acceleration_mps2", "max_abs_tilt_deg", "max_abs_tilt_rate_dps",
                       "rms_specific_force_error_mps2", "rms_perceived_error_mps2", "perceived_correlation",
-                      "false_cue_s", "limits"}
+                      "false_cue_s", "limits", "no_motion_rms_perceived_error_mps2", "onsets",
+                      "onset_rms_perceived_error_mps2", "no_motion_onset_rms_perceived_error_mps2",
+                      "washout_s_median", "washout_s_max", "washouts_incomplete"}
     json.dumps(s)
     for k, v in s.items():
         if k == "algorithm":
             assert type(v) is str
         elif k == "tilt":
             assert type(v) is bool
+        elif k in ("onsets", "washouts_incomplete"):
+            assert type(v) is int
         elif k == "limits":
             assert isinstance(v, dict) and all(type(x) is float for x in v.values())
         else:
@@ -160,3 +164,45 @@ def test_nonfinite_vehicle_samples_are_held() -> None:
     assert np.all(np.isfinite(ev.perceived_vehicle)) and ev.f_vehicle[150] == ax[149]
     with pytest.raises(ValueError):
         evaluate(ax, _cues(ax)[:-1], DT, pitch_rate_vehicle=ax)
+
+
+def test_the_no_motion_baseline_is_the_none_algorithm_run_through_the_same_evaluation() -> None:
+    """Two computations of the same figure: the summary's no-motion field of a classical run, and the ``none``
+    algorithm (the W-Off cabin) evaluated as any algorithm is."""
+    from services.cueing import algorithms
+
+    ax = _pulse(-3.0)
+    p = classical.ClassicalParams()
+    cues, _ = classical.run(ax, p)
+    s = summary("classical", False, DT, ax, cues, evaluate(ax, cues, DT), p.limits)
+    none = algorithms.get("none")
+    pn = algorithms.make_params(none, limits=p.limits, dt=DT, tilt=False)
+    still, _ = none.run(ax, pn)
+    assert not still.any()
+    sn = summary("none", False, DT, ax, still, evaluate(ax, still, DT), p.limits)
+    assert sn["rms_perceived_error_mps2"] == pytest.approx(s["no_motion_rms_perceived_error_mps2"], rel=1e-12)
+    still_error = sn["rms_perceived_error_mps2"]
+    assert isinstance(still_error, float) and still_error > 0.1
+    assert still_error == sn["no_motion_rms_perceived_error_mps2"]
+    assert sn["onset_rms_perceived_error_mps2"] == pytest.approx(s["no_motion_onset_rms_perceived_error_mps2"])
+    assert s["onsets"] == sn["onsets"] == 2                  # the brake and its release
+
+
+def test_onsets_are_the_changes_of_more_than_1_mps2_within_half_a_second() -> None:
+    from services.cueing.evaluate import onsets, washout_times
+
+    n = round(20.0 / DT)
+    f = np.zeros(n)
+    f[200:500] = -3.0                    # a step at 2 s, released at 5 s: two onsets
+    f[1000:1600] = np.linspace(0.0, 0.9, 600)   # 0.9 m/s² over 6 s: too slow, none
+    assert onsets(f, DT) == [200, 500]
+    ramp = np.zeros(n)
+    ramp[100:150] = np.linspace(0.0, 1.5, 50)  # 1.5 m/s² in 0.5 s: its first sample past 1 m/s² in 0.5 s
+    ramp[150:] = 1.5
+    starts = onsets(ramp, DT)
+    assert len(starts) == 1 and 100 < starts[0] < 150
+    x = np.zeros(n)
+    x[200:450] = 0.1                      # at 0.1 m until 4.5 s: back at 4.5 s, 1.5 s after the 1 s window
+    x[500:] = 0.05                        # then away and never back: incomplete, the time up to the end
+    times, incomplete = washout_times(x, [200, 500], DT)
+    assert times[0] == pytest.approx(1.5) and times[1] == pytest.approx((n - 600) * DT) and incomplete == 1

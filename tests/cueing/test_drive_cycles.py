@@ -1,0 +1,31 @@
+"""WLTC class 3b as a cueing trace: the figures of UN GTR 15's table, and the conversion's physics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.cueing.drive_cycles import WLTC3B_PHASES_S, wltc_class3b, wltc_class3b_speeds
+
+
+def test_the_speed_table_is_gtr_15s() -> None:
+    v = wltc_class3b_speeds() * 3.6
+    # GTR 15, Annex 1, Table A1/12 (class 3b): 1800 s, maximum 131.3 km/h in the extra-high phase, stops at the
+    # phases' ends; total distance 23.27 km (GTR 15 Annex 1 §3.3, Table A1/14 sums to 23 266 m)
+    assert v.size == 1801 and v.max() == pytest.approx(131.3) and int(np.argmax(v)) > WLTC3B_PHASES_S[3][0]
+    assert all(v[end] == 0.0 for _, end in WLTC3B_PHASES_S)
+    assert float(np.sum(v[:-1] / 3.6)) == pytest.approx(23_266, rel=2e-3)
+
+
+def test_the_acceleration_integrates_back_to_every_tabulated_speed() -> None:
+    dt = 0.01
+    t, ax, v = wltc_class3b(dt)
+    table = wltc_class3b_speeds()
+    assert t.size == 180_000 and t[-1] == pytest.approx(1800.0 - dt)
+    # trapezoidal integral of the acceleration, sampled at the whole seconds
+    integ = np.concatenate(([0.0], np.cumsum(0.5 * (ax[1:] + ax[:-1]) * dt)))
+    k = np.arange(0, t.size, 100)
+    assert np.max(np.abs(integ[k] - table[:-1])) < 2e-3          # [m/s]
+    assert np.all(v >= -1e-12)                                    # monotone cubic: never backwards
+    # the cycle's accelerations stay those of a car test (|a| below 2 m/s²: GTR 15's largest is ~1.7 / -1.5)
+    assert 1.0 < ax.max() < 2.0 and -2.0 < ax.min() < -1.0
