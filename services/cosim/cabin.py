@@ -239,7 +239,8 @@ class Cabin:
         if k % self.e_seat == 0 and vs is not None:
             psp: PlatformSetpoint | None = b[keys.platform_setpoint].msg
             a_rail = psp.acceleration if psp is not None and self.rail_on else 0.0
-            ssp = self.seat.feed(vs.t, ax, a_rail)
+            tilt, tilt_rate = (psp.tilt, psp.tilt_rate) if psp is not None else (0.0, 0.0)
+            ssp = self.seat.feed(vs.t, ax, a_rail, tilt, tilt_rate)     # the cueing's tilt, rendered by the seat
             if ssp is not None:
                 ssp.input_stamp_ns = vs.input_stamp_ns
                 self._emit(keys.seat_setpoint, ssp)

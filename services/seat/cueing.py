@@ -38,6 +38,14 @@ Stages:
    (bust.combined_cue). The same combination in the car is bust_ref = ax − r·c·ax (bust.car_reference): the
    vehicle's acceleration minus the bust's rocking of eq. (39). ``a_platform`` counts only where the rail
    moves (condition ``rail``); otherwise 0.
+5. **Sustained cues** (issue 14) — the rail renders only transients; a sustained specific force needs rotation,
+   and the seat is the cabin's only one. The cueing algorithm's tilt-coordination channel (``tilt_ref``,
+   ``tilt_rate_ref``: PlatformSetpoint.tilt, low-frequency specific force rendered as g·sin θ and rate-limited
+   below the canal threshold by the cueing's own envelope) is added to the bust restitution, and the sum goes
+   through the seat's envelope (services.cueing.base.envelope_step in radians: angle, rate and acceleration
+   limits and the stopping bound hold for any sum). Both signs agree: a forward acceleration leans the driver
+   back (tilt nose-up, θ backwards positive) and rocks the bust backwards. Near the angle limit the envelope
+   takes the bust's share first (the tilt is slow, the bust's transients are not).
 
 Output arrays of :func:`run` have the columns of :data:`SEAT_COLUMNS`.
 """
@@ -55,7 +63,15 @@ import numpy as np
 from services.common.params import ConfigError, load_toml
 from services.common.physics import G
 from services.cueing import classical
-from services.cueing.base import EnvelopeParams, MotionLimits, guard_array
+from services.cueing.base import (
+    Cue,
+    EnvelopeParams,
+    EnvelopeState,
+    MotionLimits,
+    envelope_run,
+    envelope_step,
+    guard_array,
+)
 from services.cueing.lti import FloatArray
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
 from services.platform.limits import SEAT_LIMITS, load_limits
@@ -138,6 +154,8 @@ class SeatState(NamedTuple):
     washout: classical.ClassicalState  # the classical core's state, in equivalent units x_eq = θ/c
     last_platform: float  # [m/s²] last valid platform acceleration (held on non-finite samples)
     nonfinite_platform: int  # count of non-finite platform samples held
+    env: EnvelopeState = EnvelopeState()  # the seat's envelope over bust + tilt [rad, rad/s]
+    last_tilt: tuple[float, float] = (0.0, 0.0)  # last valid (tilt, tilt rate) of the cueing [rad, rad/s]
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +164,7 @@ class _Derived:
     washout: classical.ClassicalParams
     r: float  # [m] head radius
     rail: float  # 1.0 if the platform's acceleration counts, else 0.0
+    env: EnvelopeParams  # the seat's own limits, in radians, over bust + tilt
 
 
 def _equivalent_limits(p: SeatCueingParams, c: float) -> MotionLimits:
@@ -184,13 +203,17 @@ def _derived(p: SeatCueingParams) -> _Derived:
     c = bust.gain(p.bust) if p.active else 0.0
     base = classical.ClassicalParams(dt=p.dt, tilt=False, omega_n=p.omega_n, zeta=p.zeta,
                                      input_limit_mps2=INPUT_LIMIT_MPS2, soft_limit=False)
+    rail = 1.0 if p.rail_on else 0.0
     if c == 0.0:  # the seat is still: zero limits, zero gain (the envelope then holds it at neutral)
         off = MotionLimits(0.0, 0.0, 0.0, 0.0, 0.0)
-        return _Derived(0.0, replace(base, K=0.0, limits=off), p.bust.head_radius, 1.0 if p.rail_on else 0.0)
+        return _Derived(0.0, replace(base, K=0.0, limits=off), p.bust.head_radius, rail,
+                        EnvelopeParams(limits=off, dt=p.dt))
     omega_b = p.return_rate / p.angle_max
     shaped = replace(base, omega_b=omega_b, limits=_equivalent_limits(p, c))
     k = _design_gain(shaped, p.k_max)
-    return _Derived(c, replace(shaped, K=k), p.bust.head_radius, 1.0 if p.rail_on else 0.0)
+    seat_limits = MotionLimits(position_m=p.angle_max, velocity_mps=p.rate_max, acceleration_mps2=p.accel_max,
+                               tilt_rad=0.0, tilt_rate_radps=0.0)
+    return _Derived(c, replace(shaped, K=k), p.bust.head_radius, rail, EnvelopeParams(limits=seat_limits, dt=p.dt))
 
 
 def washout_params(p: SeatCueingParams) -> classical.ClassicalParams:
@@ -212,8 +235,17 @@ def _clip(u: float) -> float:
     return min(max(u, -INPUT_LIMIT_MPS2), INPUT_LIMIT_MPS2)
 
 
-def step(s: SeatState, ax: float, p: SeatCueingParams, a_platform: float = 0.0) -> tuple[SeatState, SeatCue]:
-    """One sample: vehicle specific force ``ax`` and platform acceleration ``a_platform`` [m/s²] → seat cue.
+def _tilt_input(last: tuple[float, float], tilt: float, rate: float) -> tuple[tuple[float, float], int]:
+    """(the cueing's (tilt, rate) to use, 1 if one of them was not finite and the last valid pair was held)."""
+    if math.isfinite(tilt) and math.isfinite(rate):
+        return (float(tilt), float(rate)), 0
+    return last, 1
+
+
+def step(s: SeatState, ax: float, p: SeatCueingParams, a_platform: float = 0.0, tilt_ref: float = 0.0,
+         tilt_rate_ref: float = 0.0) -> tuple[SeatState, SeatCue]:
+    """One sample: vehicle specific force ``ax``, platform acceleration ``a_platform`` [m/s²] and the cueing's
+    tilt coordination ``tilt_ref`` [rad], ``tilt_rate_ref`` [rad/s] → seat cue.
 
     Non-finite inputs are held at their last valid value and counted (ax by the classical core).
     """
@@ -223,20 +255,25 @@ def step(s: SeatState, ax: float, p: SeatCueingParams, a_platform: float = 0.0) 
         ap, held, n_bad = float(a_platform), float(a_platform), s.nonfinite_platform
     else:
         ap, held, n_bad = s.last_platform, s.last_platform, s.nonfinite_platform + 1
+    (th, th_rate), bad_tilt = _tilt_input(s.last_tilt, tilt_ref, tilt_rate_ref)
     w, cue = classical.step(s.washout, ax, d.washout)
     c, r = d.c, d.r
+    on = 1.0 if c != 0.0 else 0.0
+    ref = Cue(c * cue.x + on * th, c * cue.v + on * th_rate, c * cue.a + on * (th_rate - s.last_tilt[1]) / p.dt)
+    env, out_cue = envelope_step(s.env, ref, d.env)
     target = bust.gain(p.bust) * u
-    acc = c * cue.a
+    acc = out_cue.a
     lin = -r * acc
-    out = SeatCue(float(c * cue.x), float(c * cue.v), float(acc), float(target), float(lin),
+    out = SeatCue(float(out_cue.x), float(out_cue.v), float(acc), float(target), float(lin),
                   float(d.rail * _clip(ap) + lin), float(u - r * target))
-    return SeatState(w, held, n_bad), out
+    return SeatState(w, held, n_bad + bad_tilt, env, (th, th_rate)), out
 
 
-def run(ax: FloatArray, p: SeatCueingParams, s: SeatState | None = None, a_platform: FloatArray | None = None
-        ) -> tuple[FloatArray, SeatState]:
-    """ax, a_platform: (N,) [m/s²] (a_platform None: the rail still); returns (N, 7) with columns
-    :data:`SEAT_COLUMNS` and the final state. Equals a loop of :func:`step` and a run over two halves."""
+def run(ax: FloatArray, p: SeatCueingParams, s: SeatState | None = None, a_platform: FloatArray | None = None,
+        tilt: FloatArray | None = None) -> tuple[FloatArray, SeatState]:
+    """ax, a_platform: (N,) [m/s²] (a_platform None: the rail still); tilt: (N, 2) the cueing's tilt [rad] and
+    tilt rate [rad/s] (None: no tilt coordination); returns (N, 7) with columns :data:`SEAT_COLUMNS` and the
+    final state. Equals a loop of :func:`step` and a run over two halves."""
     s = s if s is not None else initial_state(p)
     d = _derived(p)
     u_raw = np.asarray(ax, dtype=np.float64).reshape(-1)
@@ -246,20 +283,39 @@ def run(ax: FloatArray, p: SeatCueingParams, s: SeatState | None = None, a_platf
     ap_raw = np.zeros(n) if a_platform is None else np.asarray(a_platform, dtype=np.float64).reshape(-1)
     if ap_raw.size != n:
         raise ValueError(f"a_platform has {ap_raw.size} samples, ax {n}")
+    tl_raw = np.zeros((n, 2)) if tilt is None else np.asarray(tilt, dtype=np.float64).reshape(-1, 2)
+    if tl_raw.shape[0] != n:
+        raise ValueError(f"tilt has {tl_raw.shape[0]} samples, ax {n}")
     u, _, _ = guard_array(u_raw, s.washout.last_input)
     ap, last_ap, n_bad = guard_array(ap_raw, s.last_platform)
+    # a pair with a non-finite member is held whole, as step does
+    ok = np.isfinite(tl_raw).all(axis=1)
+    tl = tl_raw.copy()
+    last = s.last_tilt
+    if not ok.all():
+        idx = np.where(ok, np.arange(n), -1)
+        np.maximum.accumulate(idx, out=idx)
+        tl = np.where((idx >= 0)[:, None], tl_raw[np.maximum(idx, 0)], np.asarray(last)[None, :])
+    n_bad += int(np.count_nonzero(~ok))
     u = np.clip(u, -INPUT_LIMIT_MPS2, INPUT_LIMIT_MPS2)
     cues, w = classical.run(u_raw, d.washout, s.washout)
     c, r = d.c, d.r
+    on = 1.0 if c != 0.0 else 0.0
+    prev_rate = np.concatenate(([last[1]], tl[:-1, 1]))
+    ref = np.zeros((n, 5))
+    ref[:, 0] = c * cues[:, 0] + on * tl[:, 0]
+    ref[:, 1] = c * cues[:, 1] + on * tl[:, 1]
+    ref[:, 2] = c * cues[:, 2] + on * (tl[:, 1] - prev_rate) / p.dt
+    seat_cues, env = envelope_run(ref, s.env, d.env)
     out = np.empty((n, len(SEAT_COLUMNS)))
-    out[:, 0] = c * cues[:, 0]
-    out[:, 1] = c * cues[:, 1]
-    out[:, 2] = c * cues[:, 2]
+    out[:, 0] = seat_cues[:, 0]
+    out[:, 1] = seat_cues[:, 1]
+    out[:, 2] = seat_cues[:, 2]
     out[:, 3] = bust.gain(p.bust) * u
     out[:, 4] = -r * out[:, 2]
     out[:, 5] = d.rail * np.clip(ap, -INPUT_LIMIT_MPS2, INPUT_LIMIT_MPS2) + out[:, 4]
     out[:, 6] = u - r * out[:, 3]
-    return out, SeatState(w, last_ap, s.nonfinite_platform + n_bad)
+    return out, SeatState(w, last_ap, s.nonfinite_platform + n_bad, env, (float(tl[-1, 0]), float(tl[-1, 1])))
 
 
 # --- parameters from the configuration ------------------------------------------------------------------

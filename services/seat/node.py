@@ -37,9 +37,11 @@ def run_node(node: Node, runner: SeatRunner, stale_s: float = 0.5, realtime: int
             continue
         last_count = inbox.count
         sp_rail = rail.get()
-        a_p = sp_rail.acceleration if sp_rail is not None and rail.age_s() <= stale_s else 0.0
+        fresh = sp_rail is not None and rail.age_s() <= stale_s
+        a_p, tilt, tilt_rate = ((sp_rail.acceleration, sp_rail.tilt, sp_rail.tilt_rate) if fresh and sp_rail
+                                else (0.0, 0.0, 0.0))
         try:
-            sp = runner.feed(vs.t, vs.head_specific_force[0], a_p)
+            sp = runner.feed(vs.t, vs.head_specific_force[0], a_p, tilt, tilt_rate)
         except Exception as exc:        # one sample the core cannot take must not stop the node
             if inbox.reject(f"seat step failed: {type(exc).__name__}: {exc}"):
                 node.log.warning("dropping a vehicle/state the seat cannot step: %s: %s", type(exc).__name__, exc)

@@ -37,14 +37,16 @@ class SeatRunner:
     def dt(self) -> float:
         return self.params.dt
 
-    def feed(self, t: float, ax: float, a_platform: float = 0.0) -> SeatSetpoint | None:
-        """Step as often as ``t`` advanced by whole ``dt`` since the last step; None if not yet one ``dt``."""
+    def feed(self, t: float, ax: float, a_platform: float = 0.0, tilt: float = 0.0,
+             tilt_rate: float = 0.0) -> SeatSetpoint | None:
+        """Step as often as ``t`` advanced by whole ``dt`` since the last step; None if not yet one ``dt``.
+        ``tilt``, ``tilt_rate``: the cueing's tilt coordination (PlatformSetpoint.tilt), rendered by the seat."""
         n, t = self._clock.due(t)
         if n == 0:
             return None  # faster input than the algorithm's rate (e.g. 1 kHz vehicle, 100 Hz MPC)
         cue = self.last
         for _ in range(n):
-            self._s, cue = seat.step(self._s, ax, self.params, a_platform)
+            self._s, cue = seat.step(self._s, ax, self.params, a_platform, tilt, tilt_rate)
             self.sq_err += (cue.bust_cue - cue.bust_ref) ** 2
             self.max_angle = max(self.max_angle, abs(cue.angle))
             self.max_rate = max(self.max_rate, abs(cue.rate))

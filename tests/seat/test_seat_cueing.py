@@ -207,3 +207,72 @@ def test_config_errors_name_the_field(tmp_path: object) -> None:
         bust.bust_for("chair")
     with pytest.raises(ConfigError, match="unknown condition 'Moon'"):
         sc.params_for("seat", "Moon", DT)
+
+
+# --- sustained cues: the cueing's tilt coordination through the seat (issue 14) ---------------------------------
+
+tilts = st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-5.0, 5.0)), min_size=1, max_size=30)
+
+
+def _tilt_series(pairs: list[tuple[float, float]], n: int) -> np.ndarray:
+    return np.resize(np.asarray(pairs, dtype=float), (n, 2))
+
+
+@settings(max_examples=40, deadline=None)
+@given(u=plateaus, pairs=tilts, which=st.sampled_from(ON),
+       bad=st.lists(st.tuples(st.integers(0, 1199), st.sampled_from([math.nan, math.inf])), max_size=4))
+def test_with_any_tilt_reference_the_seat_keeps_its_limits_and_step_equals_run(
+        u: np.ndarray, pairs: list[tuple[float, float]], which: tuple[str, str], bad: list[tuple[int, float]]) -> None:
+    p = PARAMS[which]
+    tl = _tilt_series(pairs, u.size)
+    for i, v in bad:
+        if i < u.size:
+            tl[i, i % 2] = v
+    whole, s_whole = sc.run(u, p, tilt=tl)
+    k = u.size // 3
+    first, s1 = sc.run(u[:k], p, tilt=tl[:k])
+    second, _ = sc.run(u[k:], p, s1, tilt=tl[k:])
+    s = sc.initial_state(p)
+    rows = []
+    for x, (th, w) in zip(u, tl, strict=True):
+        s, cue = sc.step(s, float(x), p, 0.0, float(th), float(w))
+        rows.append(cue)
+    looped = np.asarray(rows, dtype=float)
+    for o in (whole, looped):
+        assert np.all(np.isfinite(o))
+        assert np.max(np.abs(o[:, 0])) <= LIM.angle_max + EPS
+        assert np.max(np.abs(o[:, 1])) <= LIM.rate_max + EPS
+        assert np.max(np.abs(o[:, 2])) <= LIM.accel_max + EPS
+    np.testing.assert_allclose(np.vstack([first, second]), whole, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(looped, whole, rtol=0, atol=2e-8)
+    assert s.nonfinite_platform == s_whole.nonfinite_platform == len({i for i, _ in bad if i < u.size})
+
+
+def test_a_sustained_acceleration_leaves_the_seat_tilted_by_the_cueings_tilt_coordination() -> None:
+    """1 m/s² held for 40 s: the bust restitution alone washes out to neutral; with the classical tilt channel the
+    seat ends at the cueing's tilt, asin(K_tilt·1/g) = 3.5° backwards (a forward acceleration leans the driver
+    back), rate-limited below the 3 °/s canal threshold, and g·sin θ then renders K_tilt of the sustained force."""
+    p = PARAMS[("seat", "S-On")]
+    n = round(60.0 / DT)
+    ax = np.zeros(n)
+    ax[100:4100] = 1.0
+    cp = classical.ClassicalParams(dt=DT, tilt=True)
+    cues, _ = classical.run(ax, cp)
+    bust_only, _ = sc.run(ax, p)
+    with_tilt, _ = sc.run(ax, p, tilt=cues[:, 3:5])
+    end = 4000                                          # 39 s into the hold
+    assert abs(bust_only[end, 0]) < math.radians(0.3)
+    # within the limits the two channels add exactly: the cueing's tilt plus what is left of the bust's washout
+    assert with_tilt[end, 0] == pytest.approx(cues[end, 3] + bust_only[end, 0], abs=1e-9)
+    assert G * math.sin(with_tilt[end, 0]) == pytest.approx(cp.K_tilt * 1.0, abs=0.01)
+    assert np.max(np.abs(cues[:, 4])) <= TILT_RATE_THRESHOLD + EPS
+    # and it comes back to neutral after the hold, within the seat's limits all along
+    assert abs(with_tilt[-1, 0]) < math.radians(0.5)
+    assert np.max(np.abs(with_tilt[:, 0])) <= LIM.angle_max + EPS
+
+
+def test_without_the_seat_the_tilt_is_not_rendered() -> None:
+    p = PARAMS[("seat", "L-On")] if not PARAMS[("seat", "L-On")].active else PARAMS[("seat", "W-Off")]
+    tl = np.tile([math.radians(5.0), 0.0], (500, 1))
+    out, _ = sc.run(np.ones(500), p, tilt=tl)
+    assert not out[:, :3].any()
