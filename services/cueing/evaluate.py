@@ -102,6 +102,35 @@ def evaluate(ax_vehicle: FloatArray, cues: FloatArray, dt: float, *, pitch_rate_
     return Evaluation(f_vehicle, f_sim, p_vehicle, p_sim, c_vehicle, c_sim)
 
 
+def evaluate_cabin(ax_vehicle: FloatArray, rail_cues: FloatArray, seat: FloatArray, dt: float, *,
+                   head_radius: float, pitch_rate_vehicle: FloatArray | None = None,
+                   vestibular: VestibularParams | None = None) -> Evaluation:
+    """The whole cabin's perceived signals: the rail (no pitch axis: its cues' tilt columns are not rendered) and
+    the seat that rotates the driver (issue 14).
+
+    ``rail_cues``: (N, 5) CUE_COLUMNS of the rail; ``seat``: (N, 3) the seat's angle [rad], rate [rad/s] and
+    angular acceleration [rad/s²], backwards positive (services.seat.cueing.run's first columns). The simulator
+    driver's specific force at the head is the rail's acceleration, gravity through the seat's angle (g·sin θ: a
+    seat tilted back presses the driver into the backrest as a forward acceleration does) and the head's own
+    tangential acceleration −r·θ̈ at ``head_radius`` r from the seat axis; the canals feel the seat's rate.
+    """
+    c = np.asarray(rail_cues, dtype=np.float64)
+    st_ = np.asarray(seat, dtype=np.float64)
+    n = c.shape[0]
+    if c.ndim != 2 or c.shape[1] != 5:
+        raise ValueError(f"rail cues must have shape (N, 5), got {c.shape}")
+    if st_.ndim != 2 or st_.shape[0] != n or st_.shape[1] < 3:
+        raise ValueError(f"seat must have shape (N, 3) with N = {n}, got {st_.shape}")
+    f_vehicle = _clean(ax_vehicle, n)
+    f_sim = (specific_force(_clean(c[:, 2], n), _clean(st_[:, 0], n)) - head_radius * _clean(st_[:, 2], n))
+    ves = Vestibular.at(dt, vestibular)
+    p_vehicle, _ = ves.perceive_force(f_vehicle)
+    p_sim, _ = ves.perceive_force(f_sim)
+    c_vehicle, _ = ves.perceive_rotation(_clean(pitch_rate_vehicle, n))
+    c_sim, _ = ves.perceive_rotation(_clean(st_[:, 1], n))
+    return Evaluation(f_vehicle, f_sim, p_vehicle, p_sim, c_vehicle, c_sim)
+
+
 def false_cue_mask(perceived_vehicle: FloatArray, perceived_sim: FloatArray, threshold: float) -> NDArray[np.bool_]:
     """Samples where |sim| > threshold and (the signs are opposite, or |vehicle| ≤ threshold)."""
     pv = np.asarray(perceived_vehicle, dtype=np.float64)

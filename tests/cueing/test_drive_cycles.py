@@ -29,3 +29,31 @@ def test_the_acceleration_integrates_back_to_every_tabulated_speed() -> None:
     assert np.all(v >= -1e-12)                                    # monotone cubic: never backwards
     # the cycle's accelerations stay those of a car test (|a| below 2 m/s²: GTR 15's largest is ~1.7 / -1.5)
     assert 1.0 < ax.max() < 2.0 and -2.0 < ax.min() < -1.0
+
+
+def test_on_wltc_the_seats_tilt_makes_the_cabin_feel_the_drive_the_rail_alone_does_not() -> None:
+    """Issue 14's finding, measured: on a real drive cycle the rail alone (classical washout, full rail) leaves the
+    perceived error at the no-motion figure; with the seat rendering the classical tilt coordination (S-On, the
+    seat back) the whole cabin's error falls well below it (0.37× when measured; asserted below 0.6×)."""
+    from services.cueing import algorithms, evaluate
+    from services.cueing.base import condition
+    from services.seat import cueing as sc
+
+    dt = 0.01
+    _, ax, _ = wltc_class3b(dt)
+    lim = condition("S-On").limits
+    alg = algorithms.get("classical")
+    rail, _ = alg.run(ax, algorithms.make_params(alg, limits=lim, dt=dt, tilt=False))
+    tilted, _ = alg.run(ax, algorithms.make_params(alg, limits=lim, dt=dt, tilt=True))
+    sp = sc.params_for("back", "S-On", dt)
+    seat, _ = sc.run(ax, sp, a_platform=rail[:, 2], tilt=tilted[:, 3:5])
+    rail_only = evaluate.evaluate(ax, rail, dt)
+    cabin = evaluate.evaluate_cabin(ax, rail, seat[:, :3], dt, head_radius=sp.bust.head_radius)
+
+    def rms(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(x * x)))
+
+    still = rms(cabin.perceived_vehicle)
+    assert rms(rail_only.perceived_vehicle - rail_only.perceived_sim) > 0.97 * still
+    assert rms(cabin.perceived_vehicle - cabin.perceived_sim) < 0.6 * still
+    assert np.max(np.abs(seat[:, 0])) <= sp.angle_max + 1e-9

@@ -206,3 +206,25 @@ def test_onsets_are_the_changes_of_more_than_1_mps2_within_half_a_second() -> No
     x[500:] = 0.05                        # then away and never back: incomplete, the time up to the end
     times, incomplete = washout_times(x, [200, 500], DT)
     assert times[0] == pytest.approx(1.5) and times[1] == pytest.approx((n - 600) * DT) and incomplete == 1
+
+
+def test_the_whole_cabin_feels_the_rail_gravity_through_the_seat_and_the_heads_swing() -> None:
+    """evaluate_cabin: f = a_rail + g·sin θ_seat − r·θ̈_seat (the rail's own tilt columns are not rendered: it has
+    no pitch axis); the canals feel the seat's rate."""
+    from services.cueing.evaluate import evaluate_cabin
+
+    n = 500
+    rail = np.zeros((n, 5))
+    rail[:, 2] = 0.5
+    rail[:, 3] = 0.3                                    # a tilt the rail cannot render: ignored
+    seat = np.zeros((n, 3))
+    seat[:, 0] = math.radians(4.0)
+    seat[100:200, 2] = 0.8                              # a swing of the seat: the head at r = 0.6 m
+    seat[:, 1] = np.cumsum(seat[:, 2]) * DT
+    ev = evaluate_cabin(np.zeros(n), rail, seat, DT, head_radius=0.6)
+    expect = 0.5 + G * math.sin(math.radians(4.0)) - 0.6 * seat[:, 2]
+    np.testing.assert_allclose(ev.f_sim, expect, rtol=0, atol=1e-12)
+    ref = Vestibular.at(DT).perceive_rotation(seat[:, 1])[0]
+    np.testing.assert_allclose(ev.canal_sim, ref, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="seat must have shape"):
+        evaluate_cabin(np.zeros(n), rail, seat[:-1], DT, head_radius=0.6)
