@@ -25,8 +25,27 @@ def _limits(name: str | None) -> MotionLimits:
     return condition(name).limits
 
 
+def _cabin_figures(trace: Trace, cues: FloatArray, cond: str | None, part: str) -> dict[str, Any]:
+    """The tilt as this cabin renders it: the rail has no pitch axis, the seat does (issue 14). The seat (``part``,
+    in ``cond``) runs its bust restitution plus the algorithm's tilt channel, and the whole cabin is judged:
+    ``cabin_rms_perceived_error_mps2`` beside the no-motion figure, the seat's largest angle and rate."""
+    from services.cueing import evaluate
+    from services.seat import cueing as seat_cueing
+
+    sp = seat_cueing.params_for(part, cond, trace.dt)
+    seat, _ = seat_cueing.run(trace.ax, sp, a_platform=cues[:, 2] if sp.rail_on else None, tilt=cues[:, 3:5])
+    ev = evaluate.evaluate_cabin(trace.ax, cues, seat[:, :3], trace.dt, head_radius=sp.bust.head_radius,
+                                 pitch_rate_vehicle=trace.pitch_rate)
+    err = ev.perceived_vehicle - ev.perceived_sim
+    return {"cabin_part": part, "cabin_seat_on": sp.active,
+            "cabin_rms_perceived_error_mps2": float(np.sqrt(np.mean(err * err))),
+            "cabin_max_abs_seat_angle_deg": float(np.degrees(np.max(np.abs(seat[:, 0])))),
+            "cabin_max_abs_seat_rate_dps": float(np.degrees(np.max(np.abs(seat[:, 1]))))}
+
+
 def _run_one(alg_name: str, trace: Trace, *, tilt: bool, limits: MotionLimits, params_file: str | None,
-             preview: bool = False) -> tuple[FloatArray, dict[str, Any], Any]:
+             preview: bool = False, cond: str | None = None, part: str = "seat"
+             ) -> tuple[FloatArray, dict[str, Any], Any]:
     from services.cueing import evaluate
 
     alg = algorithms.get(alg_name)
@@ -35,6 +54,8 @@ def _run_one(alg_name: str, trace: Trace, *, tilt: bool, limits: MotionLimits, p
     ev = evaluate.evaluate(trace.ax, cues, trace.dt, pitch_rate_vehicle=trace.pitch_rate)
     summary = evaluate.summary(alg_name, tilt, trace.dt, trace.ax, cues, ev, limits)
     summary.update(algorithms.state_figures(state))
+    if tilt:
+        summary.update(_cabin_figures(trace, cues, cond, part))
     if trace.dropped_rows:
         summary["input_rows_dropped"] = trace.dropped_rows
     table = np.column_stack([trace.t, trace.ax, cues, ev.f_vehicle, ev.f_sim, ev.perceived_vehicle,
@@ -50,6 +71,8 @@ def _add_common(p: Parser) -> None:
                    "(W-Off, L-Off, S-Off, W-On, L-On, S-On, full); default: the full rail")
     p.add_argument("--rate", type=rate_hz, default=100.0, metavar="HZ", help="resample the trace at HZ (100)")
     p.add_argument("--params", default=None, metavar="FILE.toml", help="algorithm parameters ([<algorithm>] table)")
+    p.add_argument("--part", choices=("seat", "back"), default="seat",
+                   help="with tilt: the seat part that renders it (the rail has no pitch axis); cabin_* figures")
 
 
 def replay_main(argv: Sequence[str] | None, prog: str) -> int:
@@ -73,14 +96,18 @@ def replay_main(argv: Sequence[str] | None, prog: str) -> int:
             if not Path(out).parent.is_dir():
                 raise UsageError(f"cannot write {out}: its folder does not exist")
         table, summary, _ = _run_one(args.algorithm, trace, tilt=args.tilt, limits=limits,
-                                     params_file=args.params, preview=args.preview)
+                                     params_file=args.params, preview=args.preview, cond=args.condition,
+                                     part=args.part)
         if args.condition:
             summary["condition"] = args.condition
         write_table(args.output, OUTPUT_COLUMNS, table)
         Path(args.summary).write_text(json.dumps(summary, indent=2))
         print(f"{args.algorithm}{' (tilt)' if args.tilt else ''}: max |x| {summary['max_abs_position_m']:.3f} m, "
               f"RMS perceived error {summary['rms_perceived_error_mps2']:.3f} m/s², "
-              f"false cues {summary['false_cue_s']:.2f} s → {args.output}, {args.summary}")
+              f"false cues {summary['false_cue_s']:.2f} s"
+              + (f"; the cabin with the {args.part} rendering the tilt {summary['cabin_rms_perceived_error_mps2']:.3f}"
+                 f" m/s²" if args.tilt else "")
+              + f" (no motion {summary['no_motion_rms_perceived_error_mps2']:.3f}) → {args.output}, {args.summary}")
         return 0
 
     return run_cli(prog, body)
@@ -115,7 +142,8 @@ def compare_main(argv: Sequence[str] | None, prog: str) -> int:
             task = progress.add_task("cueing", total=len(runs))
             for n, tilt in runs:
                 progress.update(task, description=f"{n}{' + tilt' if tilt else ''}")
-                results[(n, tilt)] = _run_one(n, trace, tilt=tilt, limits=limits, params_file=args.params)
+                results[(n, tilt)] = _run_one(n, trace, tilt=tilt, limits=limits, params_file=args.params,
+                                              cond=args.condition, part=args.part)
                 progress.advance(task)
         summaries = [results[r][1] for r in runs]
         for s in summaries:
@@ -140,12 +168,18 @@ def summary_markdown(summaries: list[dict[str, Any]], source: str, cond: str | N
             ("onset error [m/s²]", "onset_rms_perceived_error_mps2", "{:.4f}"),
             ("onset, no motion [m/s²]", "no_motion_onset_rms_perceived_error_mps2", "{:.4f}"),
             ("washout median/max [s]", "washout_s", "{}"),
+            ("cabin (seat renders tilt) [m/s²]", "cabin", "{}"),
             ("perceived corr.", "perceived_correlation", "{:.3f}"), ("false cues [s]", "false_cue_s", "{:.2f}")]
     lines = [f"# Motion cueing comparison — {source}", "",
              f"Condition: {cond or 'full rail'}; limits: {json.dumps(summaries[0]['limits']) if summaries else ''}",
+             "", "With tilt, 'RMS perceived error' assumes a platform that pitches; this cabin's rail does not, its "
+             "seat renders the tilt: 'cabin' is that whole cabin (rail, seat angle and the head's swing), with the "
+             "seat's largest rate.",
              "", "| " + " | ".join(c[0] for c in cols) + " |", "|" + "---|" * len(cols)]
     for s in summaries:
-        row = dict(s, washout_s=f"{s['washout_s_median']:.1f}/{s['washout_s_max']:.1f}")
+        cabin = s.get("cabin_rms_perceived_error_mps2")
+        row = dict(s, washout_s=f"{s['washout_s_median']:.1f}/{s['washout_s_max']:.1f}",
+                   cabin="—" if cabin is None else f"{cabin:.4f} ({s['cabin_max_abs_seat_rate_dps']:.1f} °/s)")
         lines.append("| " + " | ".join(f.format(row[k]) for _, k, f in cols) + " |")
     return "\n".join(lines) + "\n"
 

@@ -53,6 +53,11 @@ def test_compare_writes_a_readable_report(platoon_csv: Path, tmp_path: Path) -> 
                                                                  ("optimal", True)]
     # the no-motion baseline beside every algorithm, measured in the same run
     assert len({s["no_motion_rms_perceived_error_mps2"] for s in summaries}) == 1
+    # with tilt, the whole cabin as it renders it (the seat, not the rail), within the seat's limits
+    assert all(("cabin_rms_perceived_error_mps2" in s) == s["tilt"] for s in summaries)
+    for s in summaries:
+        if s["tilt"]:
+            assert 0 < s["cabin_max_abs_seat_angle_deg"] <= 10.0 + 1e-6 and s["cabin_part"] == "seat"
     assert summaries[0]["rms_perceived_error_mps2"] == summaries[0]["no_motion_rms_perceived_error_mps2"]
     md = (rep / "summary.md").read_text()
     assert "| none | False |" in md and "| classical | False |" in md and "| optimal | True |" in md
