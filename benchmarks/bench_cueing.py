@@ -67,4 +67,11 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
                         f"{sm['washout_s_median']:.1f} s, "
                         f"corr {sm['perceived_correlation']:.3f}, false cues {sm['false_cue_s']:.1f} s, "
                         f"{', '.join(f'{k} {v}' for k, v in figs.items())}"))
+        report(f"{name}: OMCT at 0.5 and 2 rad/s")
+        from services.cueing import omct
+
+        om = [omct.point(name, w, MotionLimits(), dt, False) for w in (0.5, 2.0)]
+        rows.append(Row(NAME, f"{name} OMCT gain 0.5/2 rad/s", round(om[0].gain, 4), "-",
+                        f"and {om[1].gain:.4f}; phase {om[0].phase_deg:.0f}° / {om[1].phase_deg:.0f}° (surge, cabin / "
+                        f"vehicle specific force; envelope interventions {om[0].limited} / {om[1].limited})"))
     return rows

@@ -397,8 +397,73 @@ def synth_main(argv: Sequence[str] | None, prog: str) -> int:
 
 # --- dispatch --------------------------------------------------------------------------------------
 
+# --- omct ------------------------------------------------------------------------------------------
+
+
+def omct_main(argv: Sequence[str] | None, prog: str) -> int:
+    p = Parser(prog=prog, description="Objective Motion Cueing Test, surge: gain and phase from the vehicle's "
+               "specific force to the cabin's at the OMCT's twelve frequencies (0.1-15.85 rad/s), by sines through "
+               "the algorithm with its limits, kept linear.")
+    p.add_argument("--algorithm", required=True, choices=algorithms.ALGORITHMS)
+    p.add_argument("--condition", default=None, help="experimental condition (default: the full rail)")
+    p.add_argument("--tilt", action="store_true", help="tilt coordination on (its g·sin θ counts)")
+    p.add_argument("--rate", type=rate_hz, default=100.0, metavar="HZ", help="algorithm rate (100)")
+    p.add_argument("--json", default=None, metavar="OUT.json", help="write the points as JSON")
+    p.add_argument("--plot", default=None, metavar="OUT.png", help="draw gain and phase against frequency")
+    args = parse(p, argv)
+
+    def body() -> int:
+        from services.cueing import omct
+
+        for out in [x for x in (args.json, args.plot) if x]:
+            if not Path(out).parent.is_dir():
+                raise UsageError(f"cannot write {out}: its folder does not exist")
+        limits = _limits(args.condition)
+        with Progress(transient=True) as progress:
+            task = progress.add_task(f"OMCT {args.algorithm}", total=len(omct.OMCT_FREQUENCIES_RADPS))
+            pts = []
+            for w in omct.OMCT_FREQUENCIES_RADPS:
+                pts.append(omct.point(args.algorithm, w, limits, 1.0 / args.rate, args.tilt))
+                progress.advance(task)
+        print(f"OMCT surge, {args.algorithm}{' + tilt' if args.tilt else ''}, {args.condition or 'full rail'}")
+        print(f"{'ω [rad/s]':>10} {'A [m/s²]':>9} {'gain':>8} {'phase [°]':>10} {'limited':>8}")
+        for q in pts:
+            print(f"{q.omega_radps:10.3f} {q.amplitude_mps2:9.3f} {q.gain:8.4f} {q.phase_deg:10.2f} {q.limited:8d}")
+        if args.json:
+            Path(args.json).write_text(json.dumps({"algorithm": args.algorithm, "tilt": args.tilt,
+                                                   "condition": args.condition, "rate_hz": args.rate,
+                                                   "points": [q.as_dict() for q in pts]}, indent=2))
+        if args.plot:
+            _plot_omct(pts, args.plot, f"{args.algorithm}{' + tilt' if args.tilt else ''}")
+        return 0
+
+    return run_cli(prog, body)
+
+
+def _plot_omct(pts: list[Any], path: str, label: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w = [q.omega_radps for q in pts]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    a1.semilogx(w, [q.gain for q in pts], "o-", label=label)
+    a1.set_ylabel("gain [-]")
+    a1.set_title("OMCT surge: cabin / vehicle specific force")
+    a2.semilogx(w, [q.phase_deg for q in pts], "o-")
+    a2.set_ylabel("phase [deg]")
+    a2.set_xlabel("ω [rad/s]")
+    for a in (a1, a2):
+        a.grid(True, which="both", alpha=0.3)
+    a1.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 SUBCOMMANDS = {"replay": replay_main, "compare": compare_main, "tune": tune_main, "optimize": optimize_main,
-               "synth": synth_main}
+               "synth": synth_main, "omct": omct_main}
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "minisim cueing") -> int:

@@ -45,7 +45,11 @@ Stages:
    through the seat's envelope (services.cueing.base.envelope_step in radians: angle, rate and acceleration
    limits and the stopping bound hold for any sum). Both signs agree: a forward acceleration leans the driver
    back (tilt nose-up, θ backwards positive) and rocks the bust backwards. Near the angle limit the envelope
-   takes the bust's share first (the tilt is slow, the bust's transients are not).
+   takes the bust's share first (the tilt is slow, the bust's transients are not). The cueing's tilt is a
+   backward-Euler path (θ_k = θ_k−1 + θ̇_k·dt, its envelope's tilt channel) while the seat's envelope integrates
+   with constant acceleration: the reference angle is θ_k − θ̇_k·dt/2, on which both agree exactly (a lag of at
+   most 0.015° at 3 °/s). With θ_k itself the envelope left its exact path on every ramp and its correction
+   overshot the tilt's rate by ~10 %.
 
 Output arrays of :func:`run` have the columns of :data:`SEAT_COLUMNS`.
 """
@@ -259,7 +263,8 @@ def step(s: SeatState, ax: float, p: SeatCueingParams, a_platform: float = 0.0, 
     w, cue = classical.step(s.washout, ax, d.washout)
     c, r = d.c, d.r
     on = 1.0 if c != 0.0 else 0.0
-    ref = Cue(c * cue.x + on * th, c * cue.v + on * th_rate, c * cue.a + on * (th_rate - s.last_tilt[1]) / p.dt)
+    ref = Cue(c * cue.x + on * (th - 0.5 * th_rate * p.dt), c * cue.v + on * th_rate,
+              c * cue.a + on * (th_rate - s.last_tilt[1]) / p.dt)
     env, out_cue = envelope_step(s.env, ref, d.env)
     target = bust.gain(p.bust) * u
     acc = out_cue.a
@@ -303,7 +308,7 @@ def run(ax: FloatArray, p: SeatCueingParams, s: SeatState | None = None, a_platf
     on = 1.0 if c != 0.0 else 0.0
     prev_rate = np.concatenate(([last[1]], tl[:-1, 1]))
     ref = np.zeros((n, 5))
-    ref[:, 0] = c * cues[:, 0] + on * tl[:, 0]
+    ref[:, 0] = c * cues[:, 0] + on * (tl[:, 0] - 0.5 * tl[:, 1] * p.dt)
     ref[:, 1] = c * cues[:, 1] + on * tl[:, 1]
     ref[:, 2] = c * cues[:, 2] + on * (tl[:, 1] - prev_rate) / p.dt
     seat_cues, env = envelope_run(ref, s.env, d.env)

@@ -262,7 +262,11 @@ def test_a_sustained_acceleration_leaves_the_seat_tilted_by_the_cueings_tilt_coo
     with_tilt, _ = sc.run(ax, p, tilt=cues[:, 3:5])
     end = 4000                                          # 39 s into the hold
     assert abs(bust_only[end, 0]) < math.radians(0.3)
-    # within the limits the two channels add exactly: the cueing's tilt plus what is left of the bust's washout
+    # within the limits the two channels add exactly, at every sample: the cueing's tilt (taken half a step back,
+    # where the backward-Euler tilt and the seat's constant-acceleration kinematics agree) plus the bust's washout
+    np.testing.assert_allclose(with_tilt[:, 0], cues[:, 3] - 0.5 * cues[:, 4] * DT + bust_only[:, 0], rtol=0,
+                               atol=1e-9)
+    np.testing.assert_allclose(with_tilt[:, 1], cues[:, 4] + bust_only[:, 1], rtol=0, atol=1e-9)
     assert with_tilt[end, 0] == pytest.approx(cues[end, 3] + bust_only[end, 0], abs=1e-9)
     assert G * math.sin(with_tilt[end, 0]) == pytest.approx(cp.K_tilt * 1.0, abs=0.01)
     assert np.max(np.abs(cues[:, 4])) <= TILT_RATE_THRESHOLD + EPS
