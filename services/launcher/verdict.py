@@ -111,14 +111,16 @@ def _gateway_reasons(g: dict[str, Any]) -> list[str]:
 def judge(drive: Drive, failures: Iterable[str]) -> dict[str, Any]:
     """The verdict as ``up.json`` carries it: ``ok``, ``reasons`` and the figures behind them."""
     reasons = list(failures)
-    keys = _key_rates(drive.first, drive.last)
-    for r in keys:
-        if r.get("within_10pct") is False:
-            reasons.append(f"{r['key']} ({r['service']}): {r['rate_hz']:g} Hz of {r['nominal_hz']:g} nominal")
+    # the drive chain first: "the platform did not run, because …" is the line a user needs (up prints the first
+    # reason); a stream below its rate is often its consequence or a loaded machine's
     gateway: dict[str, Any] | None = None
     if GATEWAY in drive.started:
         gateway = _gateway(drive.last.get(GATEWAY))
         reasons += _gateway_reasons(gateway)
+    keys = _key_rates(drive.first, drive.last)
+    for r in keys:
+        if r.get("within_10pct") is False:
+            reasons.append(f"{r['key']} ({r['service']}): {r['rate_hz']:g} Hz of {r['nominal_hz']:g} nominal")
     services: dict[str, Any] = {}
     for name, s in sorted(drive.last.items()):
         lp = s.loop

@@ -71,6 +71,18 @@ def test_a_gateway_fault_and_a_watchdog_trip_are_named() -> None:
     assert v["drive_chain"]["faults"] == ["rail: heartbeat lost: node 1 silent for 120 ms (> 100 ms)"]
 
 
+def test_the_drive_chain_comes_first_among_the_reasons() -> None:
+    """``minisim up`` prints the first reason: with the platform in fault and a stream below its rate on a loaded
+    machine, the line must say the platform's fault, not the stream (it once said "world/traffic: 88 Hz")."""
+    first = [gateway(1.0, 250), status("traffic", 1.0, [pub("minisim/world/traffic", 0, 100.0)])]
+    last = [gateway(21.0, 5250, mode="fault", fault="rail: heartbeat lost", faults_seen="rail: heartbeat lost",
+                    mode_s_running=12.0, mode_s_fault=8.4),
+            status("traffic", 21.0, [pub("minisim/world/traffic", 1760, 100.0)])]           # 88 Hz
+    r = judge(drive(first, last), [])["reasons"]
+    assert r[0].startswith("gateway: ") and "heartbeat lost" in r[0]
+    assert r[-1] == "minisim/world/traffic (traffic): 88 Hz of 100 nominal"
+
+
 def test_a_gateway_that_never_runs_or_runs_late_fails() -> None:
     never = judge(drive([gateway(1.0, 0)], [gateway(21.0, 5000, mode="homing", running_after_s=-1.0)]), [])
     assert never["reasons"] == ["gateway: never reached running (mode homing)", "gateway: in homing at the end"]
