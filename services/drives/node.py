@@ -5,7 +5,9 @@ trace or from the cabin's ``driver/input``."""
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
+import sys
 import threading
 from typing import Any
 
@@ -56,6 +58,12 @@ def run(args: argparse.Namespace, node: Any, stop: threading.Event) -> int:
             board = CabinBoard(drives, from_zenoh, wheel)
         if node is not None:
             node.status_extra = drives.status
+        # as the gateway does (services/gateway_can/node.py): a full collection of everything imported so far took
+        # ~30 ms idle and longer loaded, and the drive's threads need the GIL back within a SYNC period; the
+        # emulated drives' heartbeats went silent for 100 ms during the gateway's boot now and then
+        gc.collect()
+        gc.freeze()
+        sys.setswitchinterval(2e-4)
         drives.start()
         if board is not None:
             board.start()
