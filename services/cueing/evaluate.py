@@ -92,13 +92,18 @@ def evaluate(ax_vehicle: FloatArray, cues: FloatArray, dt: float, *, pitch_rate_
     n = c.shape[0]
     if c.ndim != 2 or c.shape[1] != 5:
         raise ValueError(f"cues must have shape (N, 5), got {c.shape}")
-    f_vehicle = _clean(ax_vehicle, n)
     f_sim = specific_force(_clean(c[:, 2], n), _clean(c[:, 3], n))
+    return _perceive(_clean(ax_vehicle, n), f_sim, _clean(pitch_rate_vehicle, n), _clean(c[:, 4], n), dt, vestibular)
+
+
+def _perceive(f_vehicle: FloatArray, f_sim: FloatArray, pitch_vehicle: FloatArray, pitch_sim: FloatArray, dt: float,
+              vestibular: VestibularParams | None) -> Evaluation:
+    """Both drivers' specific forces and pitch rates through the same otolith and canal models."""
     ves = Vestibular.at(dt, vestibular)
     p_vehicle, _ = ves.perceive_force(f_vehicle)
     p_sim, _ = ves.perceive_force(f_sim)
-    c_vehicle, _ = ves.perceive_rotation(_clean(pitch_rate_vehicle, n))
-    c_sim, _ = ves.perceive_rotation(_clean(c[:, 4], n))
+    c_vehicle, _ = ves.perceive_rotation(pitch_vehicle)
+    c_sim, _ = ves.perceive_rotation(pitch_sim)
     return Evaluation(f_vehicle, f_sim, p_vehicle, p_sim, c_vehicle, c_sim)
 
 
@@ -121,14 +126,9 @@ def evaluate_cabin(ax_vehicle: FloatArray, rail_cues: FloatArray, seat: FloatArr
         raise ValueError(f"rail cues must have shape (N, 5), got {c.shape}")
     if st_.ndim != 2 or st_.shape[0] != n or st_.shape[1] < 3:
         raise ValueError(f"seat must have shape (N, 3) with N = {n}, got {st_.shape}")
-    f_vehicle = _clean(ax_vehicle, n)
-    f_sim = (specific_force(_clean(c[:, 2], n), _clean(st_[:, 0], n)) - head_radius * _clean(st_[:, 2], n))
-    ves = Vestibular.at(dt, vestibular)
-    p_vehicle, _ = ves.perceive_force(f_vehicle)
-    p_sim, _ = ves.perceive_force(f_sim)
-    c_vehicle, _ = ves.perceive_rotation(_clean(pitch_rate_vehicle, n))
-    c_sim, _ = ves.perceive_rotation(_clean(st_[:, 1], n))
-    return Evaluation(f_vehicle, f_sim, p_vehicle, p_sim, c_vehicle, c_sim)
+    f_sim = specific_force(_clean(c[:, 2], n), _clean(st_[:, 0], n)) - head_radius * _clean(st_[:, 2], n)
+    return _perceive(_clean(ax_vehicle, n), f_sim, _clean(pitch_rate_vehicle, n), _clean(st_[:, 1], n), dt,
+                     vestibular)
 
 
 def false_cue_mask(perceived_vehicle: FloatArray, perceived_sim: FloatArray, threshold: float) -> NDArray[np.bool_]:

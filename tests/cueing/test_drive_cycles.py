@@ -27,8 +27,11 @@ def test_the_acceleration_integrates_back_to_every_tabulated_speed() -> None:
     k = np.arange(0, t.size, 100)
     assert np.max(np.abs(integ[k] - table[:-1])) < 2e-3          # [m/s]
     assert np.all(v >= -1e-12)                                    # monotone cubic: never backwards
-    # the cycle's accelerations stay those of a car test (|a| below 2 m/s²: GTR 15's largest is ~1.7 / -1.5)
-    assert 1.0 < ax.max() < 2.0 and -2.0 < ax.min() < -1.0
+    # the interpolation keeps the table's accelerations: its extremes are those of the 1 s speed steps (GTR 15's
+    # largest: +1.667 and -1.500 m/s²), within what a cubic through them adds between the knots
+    steps = np.diff(table)
+    assert ax.max() == pytest.approx(steps.max(), rel=0.1)
+    assert ax.min() == pytest.approx(steps.min(), rel=0.3)
 
 
 def test_on_wltc_the_seats_tilt_makes_the_cabin_feel_the_drive_the_rail_alone_does_not() -> None:
