@@ -1,7 +1,11 @@
-"""Motion cueing: step µs and batch samples/s per algorithm, MPC solve times, metrics on a long trace.
+"""Motion cueing: step µs and batch samples/s per algorithm, MPC solve times, metrics on a long trace; then, per
+condition and algorithm, the whole cabin on a real drive cycle (WLTC class 3b) and the platoon trace against no
+motion, the onset figure, the washout time, the seat's largest rate, the OMCT gains at 0.5 and 2 rad/s, and the
+offline optimum of the condition (issue 14).
 
 Goals of issue 3 (printed beside the figures, never asserted): classical and optimal batch ≥ 5 M samples/s and
-step ≤ 20 µs; adaptive batch ≥ 200 k samples/s; MPC solve p99 ≤ 5 ms at a 1–2 s horizon.
+step ≤ 20 µs; adaptive batch ≥ 200 k samples/s; MPC solve p99 ≤ 5 ms at a 1–2 s horizon. Goals of issue 14: rail
+only ≤ 1× no motion; with the seat ≤ 0.4× on WLTC, seat rate ≤ 3 °/s.
 """
 
 from __future__ import annotations
@@ -11,8 +15,10 @@ import time
 import numpy as np
 
 from benchmarks.common import Report, Row, no_report
-from services.cueing import algorithms, evaluate
-from services.cueing.base import MotionLimits
+from services.cueing import algorithms, bound, evaluate, omct
+from services.cueing.base import MotionLimits, load_conditions
+from services.cueing.cabin import run_condition
+from services.cueing.drive_cycles import WLTC3B_PHASES_S, wltc_class3b
 from services.cueing.maneuvers import PLATOON_PHASES, platoon
 
 NAME = "cueing"
@@ -37,6 +43,7 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
         n_step = 2000 if name == "mpc" else 20_000
         report(f"{name}: step")
         s = alg.initial_state(p)
+        n_step = min(n_step, long.size)  # --quick: the trace is shorter than 20 000 samples
         times = np.empty(n_step)
         for i, x in enumerate(long[:n_step]):
             t0 = time.perf_counter()
@@ -68,10 +75,46 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
                         f"corr {sm['perceived_correlation']:.3f}, false cues {sm['false_cue_s']:.1f} s, "
                         f"{', '.join(f'{k} {v}' for k, v in figs.items())}"))
         report(f"{name}: OMCT at 0.5 and 2 rad/s")
-        from services.cueing import omct
-
         om = [omct.point(name, w, MotionLimits(), dt, False) for w in (0.5, 2.0)]
         rows.append(Row(NAME, f"{name} OMCT gain 0.5/2 rad/s", round(om[0].gain, 4), "-",
                         f"and {om[1].gain:.4f}; phase {om[0].phase_deg:.0f}° / {om[1].phase_deg:.0f}° (surge, cabin / "
                         f"vehicle specific force; envelope interventions {om[0].limited} / {om[1].limited})"))
+    rows += _conditions(quick=quick, report=report)
+    return rows
+
+
+def _conditions(*, quick: bool, report: Report) -> list[Row]:
+    """Issue 14's figures per condition and algorithm (the seat back renders the tilt in S-On, the paper's best)."""
+    rows: list[Row] = []
+    dt = 0.01
+    wltc = wltc_class3b(dt)[1]
+    urban = wltc[: round(WLTC3B_PHASES_S[0][1] / dt)]
+    _, plat = platoon(dt)
+    for cond, c in load_conditions().items():
+        names = ("none",) if not (c.rail or c.seat) else algorithms.ALGORITHMS
+        part = "back" if cond == "S-On" else "seat"
+        for name in names:
+            # MPC solves a QP per sample: the whole cycle takes ~80 s per condition, the urban phase in --quick
+            cyc, cyc_name = (urban, "WLTC low phase") if (name == "mpc" and quick) else (wltc, "WLTC")
+            report(f"{cond} {name}: {cyc_name}")
+            w = run_condition(name, cond, cyc, dt, part=part)
+            report(f"{cond} {name}: platoon")
+            pl = run_condition(name, cond, plat, dt, part=part)
+            om = [omct.point(name, f, c.limits, dt, c.seat) for f in (0.5, 2.0)] if name != "none" else []
+            sm = w.summary
+            rows.append(Row(NAME, f"{cond} {name} perceived / no motion", round(w.ratio, 3), "×",
+                            f"{cyc_name} ({sm['rms_perceived_error_mps2']:.4f} vs "
+                            f"{sm['no_motion_rms_perceived_error_mps2']:.4f} m/s²), platoon {pl.ratio:.3f}×; onset "
+                            f"{w.onset_ratio:.2f}× / {pl.onset_ratio:.2f}×; washout median {sm['washout_s_median']:.1f}"
+                            f" s; seat max rate {sm['max_abs_seat_rate_dps']:.2f} °/s; max |x| "
+                            f"{sm['max_abs_position_m']:.3f} m"
+                            + (f"; OMCT gain 0.5/2 rad/s {om[0].gain:.3f}/{om[1].gain:.3f}" if om else "")))
+        if c.rail or c.seat:
+            report(f"{cond}: offline optimum")
+            b = bound.offline_optimum(plat, dt, c.limits, tilt=c.seat)
+            note = f"platoon, full preview, h {b.h} s ({b.status})"
+            if not quick:
+                bw = bound.offline_optimum(wltc, dt, c.limits, tilt=c.seat, h=0.2)
+                note += f"; WLTC {bw.ratio:.3f}× (h {bw.h} s, {bw.status})"
+            rows.append(Row(NAME, f"{cond} offline optimum / no motion", round(b.ratio, 3), "×", note))
     return rows

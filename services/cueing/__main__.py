@@ -23,16 +23,25 @@ def parser(prog: str = "minisim-cueing") -> Parser:
                    help=f"algorithm rate; default {rates.CUEING_HZ:g} (vehicle/state's), "
                         f"{rates.CUEING_MPC_HZ:g} for mpc")
     add_realtime_argument(p, "the cueing's thread")
-    p.add_argument("--tilt", action="store_true", help="tilt coordination (platform or seat with pitch DOF)")
+    t = p.add_mutually_exclusive_group()
+    t.add_argument("--tilt", dest="tilt", action="store_true", default=None,
+                   help="tilt coordination on (default: on where the condition moves the seat, which renders it)")
+    t.add_argument("--no-tilt", dest="tilt", action="store_false", help="tilt coordination off")
     add_bus_arguments(p)
     return p
+
+
+def tilt_default(condition_name: str | None, flag: bool | None) -> bool:
+    """``--tilt``/``--no-tilt`` if given, else on where the condition moves the seat (it renders the tilt)."""
+    return condition(condition_name or "full").seat if flag is None else bool(flag)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         limits = condition(args.condition).limits if args.condition else cabin_limits()
         rate = args.rate or rates.cueing_hz(args.algorithm)
-        runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=args.tilt, params_file=args.params)
+        runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=tilt_default(args.condition, args.tilt),
+                              params_file=args.params)
         return run_node(node, runner, realtime=args.realtime)
 
     return run_service("minisim-cueing", "cueing", parser(), argv, body)

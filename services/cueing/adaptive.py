@@ -145,8 +145,8 @@ class AdaptiveParams:
     gamma_zeta: float = 0.1  # eq. (36)
     gamma_omega_n: float = 0.1  # the same for ωn
     # --- tilt coordination (only when tilt is True) ---
-    K_tilt: float = 0.6  # [-] low-pass channel gain (= K0, as the classical filter)
-    omega_lp: float = 1.0  # [rad/s] low-pass corner (first order)
+    K_tilt: float = 0.8  # [-] low-pass channel gain (as the classical filter's: classical.ClassicalParams)
+    omega_lp: float = 30.0  # [rad/s] low-pass corner (first order): road vibration only, as the classical's
     tilt_rate_max: float = 0.9 * TILT_RATE_THRESHOLD  # [rad/s] 2.7 °/s < 3 °/s (Groen & Bles 2004)
 
     def __post_init__(self) -> None:

@@ -145,8 +145,9 @@ def load_conditions(path: str | Path | None = None) -> dict[str, Condition]:
             tilt_rad=math.radians(vals.get("tilt_deg", math.degrees(d.tilt_rad))),
             tilt_rate_radps=math.radians(vals.get("tilt_rate_dps", math.degrees(d.tilt_rate_radps))),
         )
-        if not rail:
-            limits = RAIL_OFF
+        if not rail:  # a still rail; a seat that moves still renders the cueing's tilt (W-On, issue 14)
+            limits = dataclasses.replace(RAIL_OFF, tilt_rad=limits.tilt_rad,
+                                         tilt_rate_radps=limits.tilt_rate_radps) if seat else RAIL_OFF
         elif not seat:  # the rail has no pitch DOF: tilt coordination needs the seat (paper §II.B)
             limits = dataclasses.replace(limits, tilt_rad=0.0, tilt_rate_radps=0.0)
         out[name] = Condition(name, str(table.get("description", "")), limits, rail, seat)

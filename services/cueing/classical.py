@@ -8,7 +8,8 @@ Input: the vehicle's longitudinal specific force at the driver's head ``u`` [m/s
    ``L·tanh(u/L)`` (or a hard clip with ``soft_limit = False``) on |u| before any filtering, so an
    emergency stop (≈ 1 g) is cued as a strong but bounded onset instead of saturating the envelope.
    Classical washouts put this limiter before the high-pass (Reid & Nahon 1985 §2.3, "limiters").
-3. **Tilt coordination** (only when ``p.tilt``) — a second-order low-pass of the scaled force
+3. **Tilt coordination** (only when ``p.tilt``) — a second-order low-pass (4.8 Hz by default: it removes road
+   vibration only) of the scaled force
    ``K_tilt·u`` (Reid & Nahon 1985: the low-pass "tilt-coordination" channel)::
 
        f_lp = K_tilt · ωlp² / (s² + 2 ζlp ωlp s + ωlp²) · u
@@ -17,7 +18,9 @@ Input: the vehicle's longitudinal specific force at the driver's head ``u`` [m/s
    because a pitch θ (nose-up) gives the driver the forward specific force g·sin θ (base.specific_force).
    The tilt follows θ_target through a **rate limiter** at ``tilt_rate_max`` (default 0.9 × the 3 °/s
    perception threshold, Groen & Bles 2004; never above ``p.limits.tilt_rate_radps``), so the rotation
-   that produces the illusion is not itself perceived. The limiter's state is the tilt in the state.
+   that produces the illusion is not itself perceived. The limiter is what shapes the tilt: the fastest
+   unperceived rotation toward the target (a slower low-pass would only lag behind it). The limiter's state is
+   the tilt in the state.
 4. **Gain and high-pass** (eq. 23, made third order). The rail cues, at its gain K, the part of the
    vehicle's force that the tilt has not (yet) delivered, expressed in the vehicle's units::
 
@@ -30,8 +33,8 @@ Input: the vehicle's longitudinal specific force at the driver's head ``u`` [m/s
    cancels the tilt's lingering cue while the tilt unwinds below threshold. The high-pass removes any
    sustained part of r (e.g. when the tilt is angle-limited), so the rail still washes back to neutral.
    The high-pass's own return lobe (the opposite-sign deceleration that stops the platform, ≈ 0.5 s after
-   an onset) remains; the tilt fills part of it: for a 2.5 m/s² step the felt reversal is 0.08 m/s² with
-   tilt vs 0.22 m/s² without, i.e. below the 0.17 m/s² threshold only with tilt (tests).
+   an onset) remains; the tilt fills it: for a 1.8 m/s² step the felt force reverses by 0.16 m/s² without
+   tilt and not at all with it (tests).
 5. **Double integration** with constant acceleration over each sample (as the envelope integrates):
    ``v' = v + a·dt``, ``x' = x + v·dt + a·dt²/2``. The reference is therefore self-consistent and
    :func:`~services.cueing.base.envelope_run` takes its fast path whenever the limits are not touched.
@@ -116,9 +119,10 @@ class ClassicalParams:
     input_limit_mps2: float = 0.0  # [m/s²] L of the limiter on |u| before filtering; 0 disables it
     soft_limit: bool = True  # L·tanh(u/L) (smooth) if True, hard clip to ±L if False
     # --- tilt coordination (stage 3), used only when tilt is True ---
-    K_tilt: float = 0.6  # [-] tilt-channel gain; = K so the sustained cue equals the onset cue
-    omega_lp: float = 1.0  # [rad/s] tilt low-pass natural frequency; its peak rate for an 8° step,
-    #                        8°·ωlp/e ≈ 2.9 °/s, matches the rate limit: the limiter rarely has to act
+    K_tilt: float = 0.8  # [-] tilt-channel gain: a rate-limited tilt lags, and rendering 80 % of the force lets
+    #                      it catch up sooner (issue 14: 0.6, 0.8, 1.0 give 0.33, 0.24, 0.27× on WLTC, S-On)
+    omega_lp: float = 30.0  # [rad/s] tilt low-pass (4.8 Hz): removes only road vibration; the rate limiter
+    #                         shapes the tilt, and a slower low-pass only delays it behind that limit
     zeta_lp: float = 1.0  # [-] critically damped: the tilt target never overshoots (no false return cue)
     tilt_rate_max: float = 0.9 * TILT_RATE_THRESHOLD  # [rad/s] 2.7 °/s, below 3 °/s (Groen & Bles 2004)
 

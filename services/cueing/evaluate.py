@@ -93,10 +93,10 @@ def evaluate(ax_vehicle: FloatArray, cues: FloatArray, dt: float, *, pitch_rate_
     if c.ndim != 2 or c.shape[1] != 5:
         raise ValueError(f"cues must have shape (N, 5), got {c.shape}")
     f_sim = specific_force(_clean(c[:, 2], n), _clean(c[:, 3], n))
-    return _perceive(_clean(ax_vehicle, n), f_sim, _clean(pitch_rate_vehicle, n), _clean(c[:, 4], n), dt, vestibular)
+    return perceive(_clean(ax_vehicle, n), f_sim, _clean(pitch_rate_vehicle, n), _clean(c[:, 4], n), dt, vestibular)
 
 
-def _perceive(f_vehicle: FloatArray, f_sim: FloatArray, pitch_vehicle: FloatArray, pitch_sim: FloatArray, dt: float,
+def perceive(f_vehicle: FloatArray, f_sim: FloatArray, pitch_vehicle: FloatArray, pitch_sim: FloatArray, dt: float,
               vestibular: VestibularParams | None) -> Evaluation:
     """Both drivers' specific forces and pitch rates through the same otolith and canal models."""
     ves = Vestibular.at(dt, vestibular)
@@ -127,7 +127,7 @@ def evaluate_cabin(ax_vehicle: FloatArray, rail_cues: FloatArray, seat: FloatArr
     if st_.ndim != 2 or st_.shape[0] != n or st_.shape[1] < 3:
         raise ValueError(f"seat must have shape (N, 3) with N = {n}, got {st_.shape}")
     f_sim = specific_force(_clean(c[:, 2], n), _clean(st_[:, 0], n)) - head_radius * _clean(st_[:, 2], n)
-    return _perceive(_clean(ax_vehicle, n), f_sim, _clean(pitch_rate_vehicle, n), _clean(st_[:, 1], n), dt,
+    return perceive(_clean(ax_vehicle, n), f_sim, _clean(pitch_rate_vehicle, n), _clean(st_[:, 1], n), dt,
                      vestibular)
 
 

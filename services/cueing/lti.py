@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
+from scipy.linalg import expm
 
 FloatArray = NDArray[np.float64]
 
@@ -79,3 +80,13 @@ def tf_run(tf: DiscreteTF, x: FloatArray, z: tuple[float, ...] | None = None) ->
         return np.asarray(x, float) * tf.b[0], ()
     y, zf = signal.lfilter(np.asarray(tf.b), np.asarray(tf.a), np.asarray(x, float), zi=z0)
     return np.asarray(y, float), tuple(float(v) for v in zf)
+
+
+def zoh(ac: FloatArray, bc: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
+    """(Φ, Γ) of ẋ = A x + B u with u held over ``h``: the matrix exponential of [[A, B], [0, 0]]·h (exact)."""
+    n, m = bc.shape
+    big = np.zeros((n + m, n + m))
+    big[:n, :n] = ac
+    big[:n, n:] = bc
+    e = expm(big * h)
+    return e[:n, :n], e[:n, n:]

@@ -85,11 +85,10 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 from scipy import signal
-from scipy.linalg import expm
 
 from services.common.physics import G
 from services.cueing.base import Cue, EnvelopeParams, EnvelopeState, MotionLimits, envelope_step, guard, guard_array
-from services.cueing.lti import FloatArray
+from services.cueing.lti import FloatArray, zoh
 from services.cueing.vestibular import OtolithParams
 
 
@@ -109,7 +108,7 @@ class MpcParams:
     w_tilt: float = 1.0  # [s⁻¹ rad⁻²] tilt angle
     w_tilt_rate: float = 10.0  # [s⁻¹ (rad/s)⁻²] tilt rate
     w_jerk: float = 1e-2  # [s (m/s²)⁻²] input change: ∫ (da/dt)² dt
-    w_tilt_acc: float = 0.1  # [s (rad/s)⁻²] tilt-rate change
+    w_tilt_acc: float = 1e-3  # [s (rad/s)⁻²] tilt-rate change (0.1 held the tilt back: the seat's envelope smooths it)
     max_solve_s: float = 0.004  # [s] wall-clock budget of one solve; over it → classical fallback for the sample
     time_limit: float = 0.0  # [s] OSQP's own time_limit setting (0: off)
     max_iter: int = 1000  # OSQP iterations per solve (not solved within → fallback)
@@ -163,19 +162,30 @@ class Prediction(NamedTuple):
 # --- the QP, built once per Params -----------------------------------------------------------------------------
 
 
-def _c2d(ac: FloatArray, bc: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
-    """Exact zero-order-hold discretisation via the matrix exponential of [[A, B], [0, 0]]·h."""
-    n, m = bc.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n] = ac
-    big[:n, n:] = bc
-    e = expm(big * h)
-    return e[:n, :n], e[:n, n:]
-
-
 def _tb(lim: MotionLimits) -> float:
     """T_b = v_max / a_max of the linear stopping constraint |x + T_b v| ≤ x_max (module docstring)."""
     return lim.velocity_mps / lim.acceleration_mps2 if lim.acceleration_mps2 > 0 else 0.0
+
+
+def prediction_model(otolith: OtolithParams, tilt: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The continuous model of the module docstring: (A, B, C_o) with state [x, v, (θ), ze₁, ze₂], inputs
+    [a, (ω), w] and ê = C_o·ze (the otolith's response to vehicle − simulator specific force)."""
+    nx, nu = (5, 2) if tilt else (4, 1)
+    iz = nx - 2
+    ao, bo, co, do = signal.tf2ss(*otolith.tf())
+    if abs(float(do[0, 0])) > 0:
+        raise ValueError("the otolith model must be strictly proper")
+    ac = np.zeros((nx, nx))
+    bc = np.zeros((nx, nu + 1))
+    ac[0, 1] = 1.0
+    bc[1, 0] = 1.0
+    ac[iz:, iz:] = ao
+    bc[iz:, 0] = -bo[:, 0]
+    bc[iz:, nu] = bo[:, 0]
+    if tilt:
+        bc[2, 1] = 1.0
+        ac[iz:, 2] = -G * bo[:, 0]
+    return ac, bc, np.asarray(co, float).ravel()
 
 
 class _Solver:
@@ -192,25 +202,10 @@ class _Solver:
         self.ith = 2 if tilt else -1
         iz = nx - 2
         self.iz = iz
-        num, den = p.otolith.tf()
-        ao, bo, co, do = signal.tf2ss(num, den)
-        if abs(float(do[0, 0])) > 0:
-            raise ValueError("the otolith model must be strictly proper")
-        self.co = np.asarray(co, float).ravel()
-        # continuous model: inputs [a, (ω), w]
-        ac = np.zeros((nx, nx))
-        bc = np.zeros((nx, nu + 1))
-        ac[0, 1] = 1.0
-        bc[1, 0] = 1.0
-        ac[iz:, iz:] = ao
-        bc[iz:, 0] = -bo[:, 0]
-        bc[iz:, nu] = bo[:, 0]
-        if tilt:
-            bc[2, 1] = 1.0
-            ac[iz:, 2] = -G * bo[:, 0]
+        ac, bc, self.co = prediction_model(p.otolith, tilt)
         h = np.array([p.dt] + [ts] * (n - 1))
         self.h = h
-        disc = {hv: _c2d(ac, bc, hv) for hv in sorted(set(h.tolist()))}
+        disc = {hv: zoh(ac, bc, hv) for hv in sorted(set(h.tolist()))}
         self.phi_dt, self.gam_dt = disc[p.dt]  # the per-sample state update of ze (_advance)
         # variable layout: ξ_0..ξ_N, u_0..u_{N-1}
         ox, ou = 0, (n + 1) * nx

@@ -100,8 +100,9 @@ cost" factor — the paper's choice, §III.B — fixed by simulation):
   threshold (vestibular.py: Reid & Nahon 1985; Groen & Bles 2004) costs 1.
 * ``q_force = 1/0.17²``: the raw force error weighted like the perceived one (step 4).
 * ``r_acceleration = 1/6.5²``: the rail drive's 0.66 g (base.MotionLimits) costs 1.
-* ``r_tilt_rate = 30/(3°/s)²``: the tilt rate, 30 times its threshold weight, keeps tilt coordination
-  near the 3 °/s threshold for a firm brake (the envelope clips the rest at the limit in force).
+* ``r_tilt_rate = 1/(3°/s)²``: the tilt rate at its threshold costs 1, like every other weight; the envelope
+  clips the rate at the limit in force (3 °/s). (30/(3°/s)² kept the tilt far from its limit: on WLTC in S-On
+  the whole cabin felt 0.60× the no-motion error against 0.28× with this weight.)
 * ``r_position = 75 m⁻²``, ``r_velocity = r_int_position = 7.5``: the restrictive position cost. With
   them the reference for a firm brake (−3 m/s² for 3 s, then 0) peaks at |x| = 0.25 m without tilt and
   0.35 m with tilt — inside the ±0.6 m rail with the margin the envelope's stopping bound needs
@@ -184,7 +185,7 @@ class OptimalParams:
     r_tilt: float = 0.0  # [rad⁻²] on θ (tilt only; the canal and force errors already bound it)
     # --- R: platform inputs, eq. (32) ---
     r_acceleration: float = 1.0 / _A_REF**2  # [(m/s²)⁻²] on a
-    r_tilt_rate: float = 30.0 * _W2  # [(rad/s)⁻²] on θ̇ (tilt only)
+    r_tilt_rate: float = _W2  # [(rad/s)⁻²] on θ̇ (tilt only): the threshold costs 1, as every other weight
     # --- input model (filtered white noise) ---
     noise_break_radps: float = 1.0  # [rad/s] ω_b of u̇_v = −ω_b u_v + ω_b w (Telban & Cardullo: ≈ 1)
 

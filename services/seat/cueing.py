@@ -24,13 +24,16 @@ Stages:
      (vestibular.TILT_RATE_THRESHOLD, Groen & Bles 2004) — the return to neutral is not perceived;
    * K = the largest gain ≤ k_max for which the rail's design pulse (classical.DESIGN_PULSE_MPS2 = 0.3 g for
      DESIGN_PULSE_S = 3 s, then released) keeps the reference within TRAVEL_MARGIN = 90 % of the angle, rate
-     and acceleration limits and of the stopping bound (closed form: the response is linear in K). With the
-     shipped limits the acceleration governs (the onset K·c·0.3 g = 90 % of 1.311 rad/s²; the pulse then peaks
-     at 7.6°): K = 0.44 for the whole seat, 0.23 for the back (dt = 0.01 s), so both command the same motion
-     per m/s² (the limits set c·K); they differ in the bust being cued, the share of it restituted (K) and
-     the head radius of the combined cue;
+     and acceleration limits and of the stopping bound (closed form: the response is linear in K). At the axis's
+     own 20 °/s the acceleration governs (the onset K·c·0.3 g = 90 % of 1.311 rad/s²; the pulse then peaks at
+     7.6°): K = 0.44 for the whole seat, 0.23 for the back (dt = 0.01 s), the paper's seat cueing. In the
+     conditions the rate is held below the 3 °/s canal threshold (stage 3) and governs: K = 0.115 and 0.060.
+     Both parts command the same motion per m/s² (the limits set c·K); they differ in the bust being cued, the
+     share of it restituted (K) and the head radius of the combined cue;
    * input clipped at ±INPUT_LIMIT_MPS2 (2 g, beyond any car manoeuvre) so the figures stay finite on any input.
-3. **Limits** — θ_max = ±10° (§II.B.2), rate ≤ 20 °/s (the gateway's seat axis limit), acceleration ≤ 0.127 g at
+3. **Limits** — θ_max = ±10° (§II.B.2), rate ≤ the condition's tilt rate, 3 °/s (the canal threshold, Groen &
+   Bles 2004: bust and tilt together must not be felt as rotation, issue 14; the axis itself allows 20 °/s,
+   SeatCueingParams' default), acceleration ≤ 0.127 g at
    the vestibule 0.95 m = 1.311 rad/s² (§II.B.2, the RX320's continuous figure; the plant needs 6.9 A for it,
    services/platform/plant.py). The condition's ``seat`` flag: off → every limit 0, the seat stays still.
 4. **Combined cue** (Fig. 16) — the bust is subjected at the same time to the platform's acceleration and to
@@ -363,14 +366,15 @@ def params_for(part: str = "seat", condition: str | None = None, dt: float = 0.0
     """The seat cueing of ``part`` in ``condition`` of config/conditions.toml (None: full, seat and rail on)."""
     from services.cueing.base import condition as find_condition
 
-    seat_on = rail_on = True
-    if condition is not None:
-        cond = find_condition(condition, conditions)
-        seat_on, rail_on = cond.seat, cond.rail
+    cond = find_condition("full" if condition is None else condition, conditions)
     b = bust.bust_for(part, seat_config=seat_config, platform=platform)
     cabin = load_limits()[1]            # the cabin's seat limits (config/gateway.toml), unless seat.toml narrows them
+    # the rate is the condition's tilt rate (the canal threshold, 3 °/s: issue 14), not the axis's 20 °/s: bust and
+    # tilt together must rotate the driver below what he can perceive as rotation
     limits = {"angle_max": min(cabin.soft_max - cabin.neutral, cabin.neutral - cabin.soft_min),
-              "rate_max": cabin.velocity, "accel_max": cabin.acceleration}
+              "rate_max": min(cabin.velocity, cond.limits.tilt_rate_radps) if cond.seat else cabin.velocity,
+              "accel_max": cabin.acceleration}
+    seat_on, rail_on = cond.seat, cond.rail
     try:
         return SeatCueingParams(dt=dt, part=part, bust=b, seat_on=seat_on, rail_on=rail_on,
                                 **(limits | load_cueing(seat_config)))

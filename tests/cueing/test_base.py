@@ -72,6 +72,11 @@ def test_conditions_of_the_paper() -> None:
     # the rail has no pitch DOF: tilt coordination only where the seat moves
     assert c["L-Off"].limits.tilt_rad == 0 and c["S-Off"].limits.tilt_rate_radps == 0
     assert c["L-On"].limits.tilt_rad == pytest.approx(math.radians(10.0))
+    # W-On: the rail is still, the seat renders the tilt (issue 14) at the canal threshold's rate; W-Off: nothing
+    w_on = c["W-On"].limits
+    assert (w_on.position_m, w_on.velocity_mps, w_on.acceleration_mps2) == (0.0, 0.0, 0.0)
+    assert w_on.tilt_rad == pytest.approx(math.radians(10.0)) and w_on.tilt_rate_radps == pytest.approx(math.radians(3))
+    assert c["W-Off"].limits.tilt_rad == 0 and c["W-Off"].limits.tilt_rate_radps == 0
 
 
 def test_bad_condition_file_names_the_field(tmp_path: object) -> None:

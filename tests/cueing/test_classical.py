@@ -14,7 +14,7 @@ from scipy import signal
 from services.common.physics import G
 from services.cueing import classical as c
 from services.cueing.base import MotionLimits, load_conditions
-from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, TILT_RATE_THRESHOLD
+from services.cueing.vestibular import TILT_RATE_THRESHOLD
 
 CONDS = load_conditions()
 LIMITS = [MotionLimits(), CONDS["L-Off"].limits, CONDS["S-Off"].limits]
@@ -227,28 +227,27 @@ def test_tilt_reaches_asin_of_the_scaled_force_and_respects_the_rate() -> None:
     """Sustained a: θ → asin(K_tilt·a/g) (tilt coordination, g·sin θ = K_tilt·a); rate ≤ 3 °/s always."""
     p = c.ClassicalParams(tilt=True)
     t = np.arange(0.0, 40.0, p.dt)
-    for amp in (1.0, -2.5):
+    for amp in (1.0, -1.8):  # asin(0.8·1.8/g) = 8.4°: inside the seat's 10°
         u = np.where(t >= 1.0, amp, 0.0)
         cues, _ = c.run(u, p)
         expect = math.asin(p.K_tilt * amp / G)
         assert cues[-1, 3] == pytest.approx(expect, rel=1e-4)
         assert np.max(np.abs(cues[:, 4])) <= TILT_RATE_THRESHOLD
-        # the low-pass alone would turn at (θ/e)·ωlp: 1.3 °/s for 1 m/s², 3.2 °/s for 2.5 m/s² — the limiter acts
-        if abs(amp) > 2:
-            assert np.max(np.abs(cues[:, 4])) == pytest.approx(p.tilt_rate_max, rel=1e-6)
-        else:
-            assert np.max(np.abs(cues[:, 4])) < p.tilt_rate_max
+        # the 4.8 Hz low-pass would turn at (θ/e)·ωlp, far above 3 °/s: the limiter shapes the tilt (issue 14),
+        # a ramp at tilt_rate_max until the target is reached
+        assert np.max(np.abs(cues[:, 4])) == pytest.approx(p.tilt_rate_max, rel=1e-6)
+        ramp = np.abs(cues[:, 4]) > 0.5 * p.tilt_rate_max
+        assert np.count_nonzero(ramp) * p.dt == pytest.approx(abs(expect) / p.tilt_rate_max, abs=0.05)
         # total felt force settles at K_tilt·a: the rail has washed out and hands the cue to the tilt
         f = cues[:, 2] + G * np.sin(cues[:, 3])
         assert f[-1] == pytest.approx(p.K_tilt * amp, rel=1e-3)
         # the washout's return lobe (the high-pass's opposite-sign acceleration, ≈ 0.5 s after the onset) is
-        # partly filled by the tilt: for 2.5 m/s² it is 0.08 m/s² with tilt vs 0.22 without — below the
-        # 0.17 m/s² threshold only with tilt (the point of the combination, module docstring)
+        # filled by the tilt: without tilt the felt force reverses (by 0.09 and 0.16 m/s² for 1 and 1.8 m/s²); with
+        # it, it does not reverse at all (rev ≤ 0: the point of the combination, module docstring)
         rev = -np.min(f[t >= 1.0] * np.sign(amp))
         cues0, _ = c.run(u, replace(p, tilt=False))
         rev0 = -np.min(cues0[t >= 1.0, 2] * np.sign(amp))
-        assert 0 < rev < rev0 / 2
-        assert rev < SPECIFIC_FORCE_THRESHOLD
+        assert rev0 > 0 and rev <= 0.0
     # a force beyond the seat's 10°: the angle limit holds, and the rate is still below threshold
     u = np.where(t >= 1.0, G, 0.0)
     cues, _ = c.run(u, p)

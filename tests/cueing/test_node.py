@@ -9,6 +9,7 @@ import pytest
 from services.common.bus import BusOptions, Node
 from services.common.loop import RateLoop
 from services.common.messages import PlatformSetpoint, VehicleState
+from services.cueing.__main__ import tilt_default
 from services.cueing.base import MotionLimits
 from services.cueing.node import CueingRunner
 from tests.conftest import Proc, collect, free_port
@@ -25,6 +26,12 @@ def test_runner_steps_once_per_dt_and_decimates_faster_input() -> None:
     before = r.steps
     assert r.feed(1.049, 1.0) is not None
     assert r.steps - before == 5
+
+
+def test_tilt_is_on_where_the_condition_moves_the_seat_unless_told() -> None:
+    assert tilt_default(None, None) and tilt_default("S-On", None) and tilt_default("W-On", None)
+    assert not tilt_default("L-Off", None) and not tilt_default("W-Off", None)
+    assert not tilt_default("S-On", False) and tilt_default("L-Off", True)
 
 
 def test_node_turns_vehicle_states_into_setpoints(procs: list[Proc]) -> None:
@@ -55,6 +62,7 @@ def test_node_turns_vehicle_states_into_setpoints(procs: list[Proc]) -> None:
     brake = [m for m in got if 0.6 <= m.t - t0 * 0.01 <= 1.4]
     assert brake and min(m.acceleration for m in brake) < -0.5          # the onset is cued, with its sign
     assert all(abs(m.position) <= 0.30 + 1e-9 for m in got)             # L-Off limits in force
+    assert all(m.tilt == 0.0 for m in got)                              # no seat in L-Off: no tilt
     assert all(m.algorithm == "classical" for m in got)
 
 

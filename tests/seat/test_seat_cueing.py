@@ -4,6 +4,7 @@ rotation threshold, conditions, stop-and-continue, the reused classical washout.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from services.common.params import ConfigError
 from services.common.physics import G
 from services.cueing import classical
 from services.cueing.vestibular import TILT_RATE_THRESHOLD
+from services.platform.limits import SEAT_LIMITS
 from services.seat import bust
 from services.seat import cueing as sc
 
@@ -22,6 +24,9 @@ PARAMS = {(part, cond): sc.params_for(part, cond, DT) for part in ("seat", "back
           for cond in ("full", "W-On", "L-On", "S-On", "W-Off", "L-Off", "S-Off")}
 ON = [k for k, p in PARAMS.items() if p.active]
 LIM = sc.SeatCueingParams()
+# The paper's seat cueing (§III.D, Fig. 16) at the axis's own rate limit (20 °/s); the conditions rotate the seat
+# below the 3 °/s canal threshold (issue 14: bust and tilt together), which lowers the bust's washout gain.
+PAPER = replace(PARAMS[("seat", "full")], rate_max=SEAT_LIMITS.velocity)
 EPS = 1e-9
 
 wild = st.floats(allow_nan=True, allow_infinity=True, width=64)
@@ -59,7 +64,7 @@ def test_fig16_case_through_the_core() -> None:
     3 − 1.1412 = 1.8588 m/s² (in the car, eq. (39) unwashed: 0.3354 m/s²). Then the washout returns the seat to
     neutral and the bust feels the platform alone.
     """
-    p = PARAMS[("seat", "full")]
+    p = PAPER
     w = sc.washout_params(p)
     gain_k = w.K
     assert gain_k == pytest.approx(0.4407, abs=1e-4)
@@ -152,8 +157,9 @@ def test_return_to_neutral_is_below_the_rotation_threshold(amp: float, hold: flo
 
 def test_onset_rate_is_perceived_return_is_not() -> None:
     """The cue itself is the rotation (the driver "perceives the angular acceleration which moves the seat",
-    §III.D): the design pulse's onset exceeds the threshold, its return stays below it."""
-    p = PARAMS[("seat", "full")]
+    §III.D): at the axis's rate limit, the design pulse's onset exceeds the threshold, its return stays below it.
+    In the conditions the rate stays below it throughout (the test after this one)."""
+    p = PAPER
     u = np.concatenate((np.zeros(10), np.full(300, classical.DESIGN_PULSE_MPS2), np.zeros(4000)))
     out, _ = sc.run(u, p)
     assert np.max(np.abs(out[:, 1])) > TILT_RATE_THRESHOLD
@@ -177,7 +183,7 @@ def test_conditions_with_the_seat_move_it_and_the_rail_counts_only_where_it_move
     for cond in ("W-On", "L-On", "S-On", "full"):
         p = PARAMS[("seat", cond)]
         out, _ = sc.run(u, p, a_platform=u)
-        assert p.active and out[:, 0].min() < -math.radians(3.0)           # braking: the bust rocks forward
+        assert p.active and out[:, 0].min() < -math.radians(1.0)           # braking: the bust rocks forward
         expect = (u if p.rail_on else 0.0) + out[:, 4]
         np.testing.assert_allclose(out[:, 5], expect, rtol=0, atol=1e-12)
     assert not PARAMS[("seat", "W-On")].rail_on and PARAMS[("seat", "S-On")].rail_on
@@ -238,10 +244,11 @@ def test_with_any_tilt_reference_the_seat_keeps_its_limits_and_step_equals_run(
         s, cue = sc.step(s, float(x), p, 0.0, float(th), float(w))
         rows.append(cue)
     looped = np.asarray(rows, dtype=float)
+    assert p.rate_max <= TILT_RATE_THRESHOLD + EPS          # the conditions rotate the driver below the threshold
     for o in (whole, looped):
         assert np.all(np.isfinite(o))
         assert np.max(np.abs(o[:, 0])) <= LIM.angle_max + EPS
-        assert np.max(np.abs(o[:, 1])) <= LIM.rate_max + EPS
+        assert np.max(np.abs(o[:, 1])) <= p.rate_max + EPS
         assert np.max(np.abs(o[:, 2])) <= LIM.accel_max + EPS
     np.testing.assert_allclose(np.vstack([first, second]), whole, rtol=0, atol=1e-9)
     np.testing.assert_allclose(looped, whole, rtol=0, atol=2e-8)
@@ -252,7 +259,7 @@ def test_a_sustained_acceleration_leaves_the_seat_tilted_by_the_cueings_tilt_coo
     """1 m/s² held for 40 s: the bust restitution alone washes out to neutral; with the classical tilt channel the
     seat ends at the cueing's tilt, asin(K_tilt·1/g) = 3.5° backwards (a forward acceleration leans the driver
     back), rate-limited below the 3 °/s canal threshold, and g·sin θ then renders K_tilt of the sustained force."""
-    p = PARAMS[("seat", "S-On")]
+    p = replace(PARAMS[("seat", "S-On")], rate_max=SEAT_LIMITS.velocity)  # room for both: they add exactly
     n = round(60.0 / DT)
     ax = np.zeros(n)
     ax[100:4100] = 1.0
@@ -262,17 +269,22 @@ def test_a_sustained_acceleration_leaves_the_seat_tilted_by_the_cueings_tilt_coo
     with_tilt, _ = sc.run(ax, p, tilt=cues[:, 3:5])
     end = 4000                                          # 39 s into the hold
     assert abs(bust_only[end, 0]) < math.radians(0.3)
-    # within the limits the two channels add exactly, at every sample: the cueing's tilt (taken half a step back,
-    # where the backward-Euler tilt and the seat's constant-acceleration kinematics agree) plus the bust's washout
-    np.testing.assert_allclose(with_tilt[:, 0], cues[:, 3] - 0.5 * cues[:, 4] * DT + bust_only[:, 0], rtol=0,
-                               atol=1e-9)
-    np.testing.assert_allclose(with_tilt[:, 1], cues[:, 4] + bust_only[:, 1], rtol=0, atol=1e-9)
+    # the two channels add: the cueing's tilt (taken half a step back, where the backward-Euler tilt and the seat's
+    # constant-acceleration kinematics agree) plus the bust's washout. The tilt's rate steps to 2.7 °/s within one
+    # sample, which the seat's 75 °/s² cannot: its envelope joins the ramp a few samples late (< 0.5°), then exactly
+    ref = cues[:, 3] - 0.5 * cues[:, 4] * DT + bust_only[:, 0]
+    assert np.max(np.abs(with_tilt[:, 0] - ref)) < math.radians(0.5)
+    np.testing.assert_allclose(with_tilt[end - 500:end, 0], ref[end - 500:end], rtol=0, atol=1e-9)
     assert with_tilt[end, 0] == pytest.approx(cues[end, 3] + bust_only[end, 0], abs=1e-9)
     assert G * math.sin(with_tilt[end, 0]) == pytest.approx(cp.K_tilt * 1.0, abs=0.01)
     assert np.max(np.abs(cues[:, 4])) <= TILT_RATE_THRESHOLD + EPS
     # and it comes back to neutral after the hold, within the seat's limits all along
     assert abs(with_tilt[-1, 0]) < math.radians(0.5)
     assert np.max(np.abs(with_tilt[:, 0])) <= LIM.angle_max + EPS
+    # in the condition itself the sum is held below the canal threshold, and it still ends at the cueing's tilt
+    cond, _ = sc.run(ax, PARAMS[("seat", "S-On")], tilt=cues[:, 3:5])
+    assert np.max(np.abs(cond[:, 1])) <= TILT_RATE_THRESHOLD + EPS < np.max(np.abs(with_tilt[:, 1]))
+    assert cond[end, 0] == pytest.approx(with_tilt[end, 0], abs=math.radians(0.05))
 
 
 def test_without_the_seat_the_tilt_is_not_rendered() -> None:
