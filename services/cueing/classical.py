@@ -105,6 +105,14 @@ class ClassicalParams:
     :func:`position_tf`), inside the default ±0.6 m rail AND inside the L-Off condition (±0.30 m, 0.4 g,
     1.08 m/s; stopping bound v² ≤ 2·0.9·0.4 g·(0.30 − |x|) holds with margin 0.76 m²/s²), so the envelope
     does not saturate. For S-Off (±0.10 m) use :func:`params_for`, which lowers K.
+
+    Why not ``minisim cueing tune``'s choice (issue 14): for this design pulse on the cabin's rail tune keeps ζ = 4.45,
+    ωn = 5.9 rad/s, K = 0.95 (onset perceived, return not: these defaults exceed its K_max and let the return be
+    felt). That washout is of another kind — a 20 ms velocity step (fast pole 52 rad/s) and 7 cm of travel — and as
+    the default it lowered the rail-only error (WLTC 1.013 → 1.003 of no motion, platoon 1.032 → 1.006, L-Off) and
+    matched it with the seat (S-On 0.244 → 0.242), but the paper's comparisons rest on this one (Figs. 18 and 21:
+    classical close to adaptive in error and workspace; tests/cueing/test_findings.py), which it no longer
+    resembles. Tune's values are one ``--params`` table away ([classical] K, zeta, omega_n, omega_b = 0).
     """
 
     dt: float = 0.01  # [s] sample period

@@ -245,9 +245,11 @@ def plot_comparison(trace: Trace, results: dict[tuple[str, bool], tuple[FloatArr
 
 def tune_main(argv: Sequence[str] | None, prog: str) -> int:
     from services.cueing import tuning
+    from services.platform.plant import load_platform
 
     p = Parser(prog=prog, description="Admissible (ζ, ωn, K) of the 2nd-order washout K/(s²+2ζωn s+ωn²) for an "
-               "acceleration pulse (paper eq. 23–30, Fig. 8; the printed peak formulas corrected).")
+               "acceleration pulse (paper eq. 23–30, Fig. 8; the printed peak formulas corrected): the onset "
+               "perceived, the return not, the platform back in time; every admissible point simulated.")
     p.add_argument("--pmax", type=positive_float, required=True, metavar="M", help="largest platform displacement [m]")
     p.add_argument("--accel", type=finite_float, required=True, metavar="A", help="design pulse amplitude [m/s²]")
     p.add_argument("--duration", type=positive_float, required=True, metavar="T", help="design pulse length [s]")
@@ -255,65 +257,85 @@ def tune_main(argv: Sequence[str] | None, prog: str) -> int:
                    help=f"velocity threshold of the return motion [m/s] ({tuning.V_THRESHOLD:.3f})")
     p.add_argument("--a-threshold", type=finite_float, default=tuning.A_THRESHOLD, metavar="A2",
                    help=f"acceleration threshold of the return motion [m/s²] ({tuning.A_THRESHOLD})")
-    p.add_argument("--friction", type=finite_float, default=tuning.FRICTION_F0, metavar="F0",
-                   help=f"actuator friction bound f0 of eq. (30): 2ζωn < f0 [1/s] ({tuning.FRICTION_F0:.2f})")
+    p.add_argument("--friction", type=finite_float, default=None, metavar="F0",
+                   help="actuator bound f0 of eq. (30): 2ζωn < f0 [1/s] (default: from config/platform.toml's rail, "
+                        f"{tuning.FRICTION_F0:.0f} with the appendix's values)")
+    p.add_argument("--return-time", type=positive_float, default=tuning.RETURN_TIME_S, metavar="S",
+                   help=f"the platform is back within {tuning.RETURN_FRACTION:.0%} of its peak this long after the "
+                        f"pulse [s] ({tuning.RETURN_TIME_S:g}: the platoon trace's shortest quiet phase)")
     p.add_argument("--json", required=True, metavar="OUT.json")
     p.add_argument("--plot", default=None, metavar="OUT.png")
     args = parse(p, argv)
 
     def body() -> int:
-        for name in ("pmax", "accel", "duration", "v_threshold", "a_threshold", "friction"):
-            v = getattr(args, name)
+        friction = args.friction if args.friction is not None else tuning.friction_f0(load_platform()[0])
+        for name, v in (("pmax", args.pmax), ("accel", args.accel), ("duration", args.duration),
+                        ("v-threshold", args.v_threshold), ("a-threshold", args.a_threshold), ("friction", friction)):
             if not (math.isfinite(v) and v > 0):
-                raise UsageError(f"--{name.replace('_', '-')} must be a positive number, got {v}")
+                raise UsageError(f"--{name} must be a positive number, got {v}")
         for out in (args.json, args.plot):
             if out is not None and not Path(out).parent.is_dir():
                 raise UsageError(f"cannot write {out}: its folder does not exist")
-        region = tuning.admissible_region(pmax=args.pmax, accel=args.accel, duration=args.duration,
-                                          v_threshold=args.v_threshold, a_threshold=args.a_threshold,
-                                          friction=args.friction)
+        design = {"pmax": args.pmax, "accel": args.accel, "duration": args.duration,
+                  "v_threshold": args.v_threshold, "a_threshold": args.a_threshold}
+        region = tuning.admissible_region(friction=friction, return_time_s=args.return_time, **design)
+        failed = [r for r in region if not tuning.verify(r, r.k, return_time_s=args.return_time, **design).ok]
         doc: dict[str, Any] = {
             "inputs": {"pmax_m": args.pmax, "accel_mps2": args.accel, "duration_s": args.duration,
                        "v_threshold_mps": args.v_threshold, "a_threshold_mps2": args.a_threshold,
-                       "friction_per_s": args.friction},
-            "admissible": [[z, w, k] for z, w, k in region],
+                       "friction_per_s": friction, "return_time_s": args.return_time,
+                       "grid_points": len(tuning.DEFAULT_ZETAS) * len(tuning.DEFAULT_OMEGAS)},
+            "admissible": [[r.zeta, r.omega_n, r.k_min, r.k_max, r.return_s] for r in region],
+            "verified": {"points": len(region), "failed": [[r.zeta, r.omega_n] for r in failed]},
             "chosen": None,
         }
+        c = None
         if region:
-            z, w, k = tuning.choose(region)
-            doc["chosen"] = {"zeta": z, "omega_n": w, "k": k}
+            c = tuning.choose(region, return_time_s=args.return_time, friction=friction)
+            doc["chosen"] = {"zeta": c.zeta, "omega_n": c.omega_n, "k": c.k, "k_min": c.k_min, "k_max": c.k_max,
+                             "return_s": c.return_s, "on_grid_edge": tuning.on_grid_edge(c)}
         Path(args.json).write_text(json.dumps(doc, indent=1))
         if args.plot:
-            _plot_region(region, doc["chosen"], args.friction, Path(args.plot))
-        if not region:
-            print(f"{prog}: no admissible parameters: relax --pmax, the thresholds or --friction", file=sys.stderr)
+            _plot_region(region, c, friction, Path(args.plot))
+        if c is None:
+            print(f"{prog}: no admissible parameters: relax --pmax, the thresholds, --return-time or --friction",
+                  file=sys.stderr)
             return 1
-        c = doc["chosen"]
-        print(f"{len(region)} admissible points; chosen ζ={c['zeta']:.3f}, ωn={c['omega_n']:.3f} rad/s, "
-              f"K={c['k']:.3f} → {args.json}")
+        if failed:
+            print(f"{prog}: {len(failed)} admissible point(s) failed the simulation check (first: ζ={failed[0].zeta},"
+                  f" ωn={failed[0].omega_n}) → {args.json}", file=sys.stderr)
+            return 1
+        print(f"{len(region)} admissible points of {doc['inputs']['grid_points']}, each checked in simulation; "
+              f"chosen ζ={c.zeta:.2f}, ωn={c.omega_n:.2f} rad/s, K={c.k:.3f} (band {c.k_min:.3f}–{c.k_max:.3f}), "
+              f"back in {c.return_s:.1f} s{' — on the grid edge' if doc['chosen']['on_grid_edge'] else ''}"
+              f" → {args.json}")
         return 0
 
     return run_cli(prog, body)
 
 
-def _plot_region(region: list[tuple[float, float, float]], chosen: dict[str, float] | None, friction: float,
-                 path: Path) -> None:
+def _plot_region(region: list[Any], chosen: Any, friction: float, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from services.cueing import tuning
+
     fig, ax = plt.subplots(figsize=(7, 5))
     if region:
-        arr = np.asarray(region)
-        sc = ax.scatter(arr[:, 1], arr[:, 0], c=arr[:, 2], s=12, cmap="viridis")
-        fig.colorbar(sc, ax=ax, label="largest admissible gain K")
-    w = np.linspace(0.05, 10, 200)
-    ax.plot(w, friction / (2 * w), "r--", lw=1, label="friction bound 2ζωn = f0 (eq. 30)")
-    if chosen:
-        ax.plot(chosen["omega_n"], chosen["zeta"], "k*", ms=14, label="chosen")
-    ax.set_xlim(0, 10)
-    ax.set_ylim(1, 3.05)
+        arr = np.asarray([[r.omega_n, r.zeta, r.band] for r in region])
+        sc = ax.scatter(arr[:, 0], arr[:, 1], c=arr[:, 2], s=10, cmap="viridis")
+        fig.colorbar(sc, ax=ax, label="gain band K_max / K_min (onset perceived, return not)")
+    w = np.linspace(0.05, max(tuning.DEFAULT_OMEGAS), 200)
+    zb = friction / (2 * w)
+    shown = zb <= max(tuning.DEFAULT_ZETAS)
+    if shown.any():
+        ax.plot(w[shown], zb[shown], "r--", lw=1, label="friction bound 2ζωn = f0 (eq. 30)")
+    if chosen is not None:
+        ax.plot(chosen.omega_n, chosen.zeta, "k*", ms=14, label=f"chosen (K = {chosen.k:.2f})")
+    ax.set_xlim(0, max(tuning.DEFAULT_OMEGAS))
+    ax.set_ylim(1, max(tuning.DEFAULT_ZETAS))
     ax.set_xlabel("ωn [rad/s]")
     ax.set_ylabel("ζ [-]")
     ax.set_title("admissible washout parameters (cf. paper Fig. 8)")

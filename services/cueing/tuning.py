@@ -68,13 +68,35 @@ t) are reported too (:class:`PulsePeaks`), and the displacement limit P_max appl
 
 Friction condition (eq. 30) and its default f0
 ----------------------------------------------
-2ζωn < f0. The left side is the washout's viscous coefficient per unit inertia (ẍ + 2ζωn ẋ + ωn² x = K ẍ_tr),
-so f0 is read as the actuation's own: the platform's equation of motion (11) J1 ẍ + f1 ẋ = k_t1 i1 gives
-f0 = f1/J1 [1/s]. With the appendix values (NX620 + screw, §VI): J1 = 2πN1/p1·J_a1 + 2π/(p1 N1)·J_s1 +
-p1/(2π η1 N1)·M ≈ 1.085 kg·m, f1 = 2πN1/p1·f_a1 + 2π/(p1 N1)·f_s1 + p1/(2π η1 N1)·f_x1 ≈ 10.18 N·s
-(eq. 11 prints f_s1 in its last term; the cabin's guide friction f_x1 is meant), hence f0 ≈ 9.4 s⁻¹
-(:data:`FRICTION_F0`). Assumption: the appendix's "N.m" units of f_s1, f_x1 stand for the viscous coefficients
-of eq. (2), (4), (5) (N·m·s/rad, N·s/m).
+2ζωn < f0, "f0: the proper friction of the actuation system" — the washout must be slower than the actuator's own
+velocity damping per unit inertia, or "the simulation depends only on the actuator's parameters". Reading of the
+appendix, the same as the platform model's (services/platform/plant.py): f_s1 = 0.0405 "N.m" is the screw-nut's
+*Coulomb* torque — read as a viscous coefficient it would need 40 N·m at the paper's 3.95 m/s, three times what
+the NX620 gives — and f_x1 the guide's viscous 0.1 N·s/m, f_a1 ≈ 0. The actuation's velocity damping is then, in
+eq. (11)'s units, its mechanical f_1 plus the back-EMF of the voltage-driven DC actuator of eq. (1)–(3),
+k_t·(2πN k_e/p)/R: f0 = (f_1 + k_t k_emf/R)/J_1 ≈ 129 s⁻¹, the inverse of the actuator's electromechanical time
+constant (7.7 ms). So eq. (30) does not bind any washout of interest here (2ζωn ≤ 60 s⁻¹ on the default grid);
+the region is bounded by perception instead (below). (Read as viscous, f_s1 gave f0 ≈ 9.4 s⁻¹, and the two
+modules disagreed.) Under current control (the emulated drive) the back-EMF is compensated, and eq. (30) has
+nothing left to act on.
+
+Perception bounds the region (issue 14)
+---------------------------------------
+With the gain free, every (ζ, ωn) admits some small K, so Pmax and the return thresholds alone rule nothing out.
+Two more conditions do, both about the same design pulse:
+
+* **the onset is perceived**: the otolith model's response to the platform's acceleration must reach the
+  perception threshold K_o·a_s (the model's static gain times 0.17 m/s², services/cueing/evaluate.thresholds):
+  K ≥ K_min(ζ, ωn). A fast washout gives a brief cue the otolith hardly registers, so K_min grows with ωn;
+* **the platform is back before the next manoeuvre**: within ``return_time`` after the pulse, |x| ≤ 5 % of its
+  peak (default 5 s, the shortest quiet phase between two manoeuvres of the platoon trace, maneuvers.PLATOON_PHASES).
+  A slow washout (small ωn, large ζ) is ruled out.
+
+A point is admissible when K_min ≤ K_max (and eq. 30 holds); :func:`choose` takes the point with the widest band of
+gains, max K_max/K_min, and the gain in the middle of that band, √(K_min·K_max) — interior both in (ζ, ωn) and in
+K, so neither the perception of the onset nor the return's thresholds sits on its limit. :func:`verify` checks
+every admissible point at that gain by simulating the classical core (services/cueing/classical.py with ωb = 0,
+which is eq. 23 itself) on the design pulse.
 """
 
 from __future__ import annotations
@@ -82,11 +104,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from services.cueing.lti import FloatArray
-from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, OtolithParams
+from services.cueing.maneuvers import PLATOON_PHASES
+from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, OtolithParams, Vestibular
+from services.platform.plant import RailParams
 
 __all__ = [
     "A_THRESHOLD",
@@ -127,22 +152,24 @@ V_THRESHOLD = _velocity_threshold()
 """[m/s] v_s ≈ 0.045 m/s, derived from a_s and the otolith model (see :func:`_velocity_threshold`)."""
 
 
-def _friction_f0() -> float:
-    # paper §VI appendix: NX620 actuator and platform screw-nut; eq. (11) for J1, f1
-    n1, p1, eta1 = 1.0, 0.025, 0.90  # [-], [m] screw lead, [-] efficiency
-    j_a1, f_a1 = 98e-5, 0.0  # [kg·m²], [N·m·s/rad] actuator rotor (f_a1 ≈ 0)
-    j_s1, f_s1 = 17e-5, 0.0405  # [kg·m²], [N·m·s/rad] screw
-    mass, f_x1 = 180.0, 0.1  # [kg] cabin, [N·s/m] guide-way friction
-    j1 = 2 * math.pi * n1 / p1 * j_a1 + 2 * math.pi / (p1 * n1) * j_s1 + p1 / (2 * math.pi * eta1 * n1) * mass
-    f1 = 2 * math.pi * n1 / p1 * f_a1 + 2 * math.pi / (p1 * n1) * f_s1 + p1 / (2 * math.pi * eta1 * n1) * f_x1
-    return f1 / j1
+def friction_f0(rail: RailParams | None = None) -> float:
+    """f0 of eq. (30) [1/s]: the actuation's velocity damping over its inertia, (f_1 + k_t·k_emf/R)/J_1 (eq. 11, 12)
+    for the rail's parameters (services/platform/plant.RailParams, the appendix's values by default)."""
+    r = rail or RailParams()
+    return (r.viscous + r.k_t * r.emf / r.R) / r.inertia
 
 
-FRICTION_F0 = _friction_f0()
-"""[1/s] f0 of eq. (30) = f1/J1 of eq. (11) with the appendix's parameters ≈ 9.4 s⁻¹."""
+FRICTION_F0 = friction_f0()
+"""[1/s] f0 of eq. (30) with the appendix's parameters ≈ 129 s⁻¹ (module docstring)."""
 
-DEFAULT_ZETAS: tuple[float, ...] = tuple(float(z) for z in np.round(np.linspace(1.05, 3.0, 40), 6))
-"""ζ grid, (1, 3]: over-damped as eq. (24) requires; ζ > 3 only slows the return further."""
+RETURN_TIME_S = min(d for (d, a), (_, prev) in zip(PLATOON_PHASES[1:], PLATOON_PHASES[:-1], strict=True)
+                    if a == 0.0 and prev != 0.0)
+"""[s] the platform is back (within RETURN_FRACTION of its peak) this long after the design pulse: the shortest
+quiet phase after a manoeuvre of the platoon trace (5 s)."""
+RETURN_FRACTION = 0.05  # [-] "back": |x| within 5 % of the pulse's peak displacement
+
+DEFAULT_ZETAS: tuple[float, ...] = tuple(float(z) for z in np.round(np.linspace(1.05, 8.0, 140), 6))
+"""ζ grid, (1, 8]: over-damped as eq. (24) requires; beyond 8 no point keeps its return time."""
 DEFAULT_OMEGAS: tuple[float, ...] = tuple(float(w) for w in np.round(np.linspace(0.1, 10.0, 100), 6))
 """ωn grid [rad/s], 0.1–10 (Fig. 8's range)."""
 
@@ -314,13 +341,84 @@ def k_max(zeta: float, omega_n: float, *, pmax: float, accel: float, duration: f
     return k if k > 0 and math.isfinite(k) else 0.0
 
 
+@dataclass(frozen=True, slots=True)
+class Admissible:
+    """One admissible point of Fig. 8 for the design pulse: the band of gains [k_min, k_max] it allows."""
+
+    zeta: float
+    omega_n: float  # [rad/s]
+    k_min: float  # [-] smallest gain whose onset the otolith perceives
+    k_max: float  # [-] largest gain within Pmax and the return thresholds (and k_limit)
+    return_s: float  # [s] after the pulse until |x| ≤ RETURN_FRACTION of its peak
+
+    @property
+    def band(self) -> float:
+        """k_max / k_min (≥ 1): how much room the point leaves between the two perception limits."""
+        return self.k_max / self.k_min
+
+    @property
+    def k(self) -> float:
+        """The gain in the middle of the band (geometric): √(k_min·k_max)."""
+        return math.sqrt(self.k_min * self.k_max)
+
+
+def return_time(zeta: float, omega_n: float, duration: float, fraction: float = RETURN_FRACTION) -> float:
+    """[s] from the end of the pulse until |x| ≤ ``fraction`` × its peak (scale-free: K and the amplitude cancel).
+    After its peak x decreases monotonically to 0 (module docstring), so a bisection on the closed form finds it."""
+    u = _unit_pulse(zeta, omega_n, duration)
+    p1, p2 = _poles(zeta, omega_n)
+    dp, big_t, w2 = p2 - p1, duration, omega_n * omega_n
+
+    def x(t: float) -> float:
+        f1 = math.exp(-p1 * (t - big_t)) - math.exp(-p1 * t)
+        f2 = math.exp(-p2 * (t - big_t)) - math.exp(-p2 * t)
+        return (p2 * f1 - p1 * f2) / (w2 * dp)
+
+    target = fraction * u.position
+    lo, hi = u.t_position, u.t_position + 1.0 / p1
+    while x(hi) > target:
+        lo, hi = hi, hi + 1.0 / p1
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if x(mid) > target else (lo, mid)
+    return hi - big_t
+
+
+PERCEPTION_DT = 0.01  # [s] sample period of the otolith model for the onset's perception
+
+
+def perceived_onset(zeta: float, omega_n: float, accel: float, duration: float) -> float:
+    """Peak of the otolith model's response (Telban & Cardullo 2005, vestibular.py) to the platform's acceleration
+    for the design pulse at K = 1, in the direction of the cue (perceived units; scales with K)."""
+    # the cue is the acceleration's first lobe (it turns negative at 2t* < duration, or when the pulse ends) and the
+    # otolith lags it by ~τS = 0.66 s: its peak comes within 3 s of the end of the lobe
+    # the mean acceleration over each sample, Δv/dt (exact from the closed-form v): the first lobe lasts ~1/p2, a few
+    # samples for a fast washout, and point values of it would overstate the cue
+    t = np.arange(0.0, duration + 3.0 + PERCEPTION_DT, PERCEPTION_DT)
+    _, v, _ = pulse_response(t, 1.0, zeta, omega_n, accel, duration)
+    perceived, _ = _vestibular(PERCEPTION_DT).perceive_force(np.diff(v) / PERCEPTION_DT)
+    return float(np.max(perceived * math.copysign(1.0, accel))) if accel else 0.0
+
+
+@lru_cache(maxsize=8)
+def _vestibular(dt: float) -> Vestibular:
+    return Vestibular.at(dt)
+
+
+def perceived_threshold() -> float:
+    """The otolith model's output for a just-perceptible specific force: K_o·a_s (evaluate.thresholds)."""
+    return OtolithParams().K * A_THRESHOLD
+
+
 def admissible_region(*, pmax: float, accel: float, duration: float, v_threshold: float = V_THRESHOLD,
                       a_threshold: float = A_THRESHOLD, friction: float = FRICTION_F0,
-                      zetas: Iterable[float] = DEFAULT_ZETAS, omegas: Iterable[float] = DEFAULT_OMEGAS,
-                      k_limit: float = 1.0) -> list[tuple[float, float, float]]:
-    """The (ζ, ωn, K_max) of the grid with ζ > 1, 2ζωn < friction (eq. 30) and K_max > 0 (Fig. 8's shaded region)."""
-    out: list[tuple[float, float, float]] = []
+                      return_time_s: float = RETURN_TIME_S, zetas: Iterable[float] = DEFAULT_ZETAS,
+                      omegas: Iterable[float] = DEFAULT_OMEGAS, k_limit: float = 1.0) -> list[Admissible]:
+    """Fig. 8's shaded region: the grid's (ζ, ωn) with ζ > 1, 2ζωn < friction (eq. 30), the platform back within
+    ``return_time_s`` and a gain band k_min ≤ k_max (the onset perceived, Pmax and the return's thresholds kept)."""
+    out: list[Admissible] = []
     ws = [float(w) for w in omegas]
+    thr = perceived_threshold()
     for z in zetas:
         z = float(z)
         if not z > 1.0:
@@ -328,19 +426,80 @@ def admissible_region(*, pmax: float, accel: float, duration: float, v_threshold
         for w in ws:
             if not (w > 0 and 2 * z * w < friction):
                 continue
-            k = k_max(z, w, pmax=pmax, accel=accel, duration=duration, v_threshold=v_threshold,
-                      a_threshold=a_threshold, k_limit=k_limit)
-            if k > 0:
-                out.append((z, w, k))
+            ret = return_time(z, w, duration)
+            if ret > return_time_s:
+                continue
+            k_hi = k_max(z, w, pmax=pmax, accel=accel, duration=duration, v_threshold=v_threshold,
+                         a_threshold=a_threshold, k_limit=k_limit)
+            onset = perceived_onset(z, w, accel, duration)
+            if k_hi <= 0 or onset <= 0:
+                continue
+            k_lo = thr / onset
+            if k_lo <= k_hi:
+                out.append(Admissible(z, w, k_lo, k_hi, ret))
     return out
 
 
-def choose(region: Sequence[tuple[float, float, float]], *, rtol: float = 1e-9) -> tuple[float, float, float]:
-    """The chosen (ζ, ωn, K): the largest K_max (the strongest onset cue); ties (within ``rtol``) → the smaller
-    ωn (the lower cut-off passes more of the cue), then the smaller ζ (the quicker return)."""
+CHOICE_MARGIN = 0.9  # [-] the chosen point keeps 10 % of the return time and of eq. (30) in hand
+
+
+def choose(region: Sequence[Admissible], *, return_time_s: float = RETURN_TIME_S, friction: float = FRICTION_F0,
+           margin: float = CHOICE_MARGIN, rtol: float = 1e-9) -> Admissible:
+    """The point with the widest gain band (max k_max/k_min; use its :attr:`Admissible.k`) among those within
+    ``margin`` of the return time and of eq. (30) (all of them if none is); ties (within ``rtol``) → the smaller ωn,
+    then the smaller ζ."""
     if not region:
-        raise ValueError("empty admissible region: relax pmax, the thresholds or the friction bound")
-    best = max(k for _, _, k in region)
-    tied = [r for r in region if r[2] >= best * (1 - rtol)]
-    z, w, k = min(tied, key=lambda r: (r[1], r[0]))
-    return z, w, k
+        raise ValueError("empty admissible region: relax pmax, the thresholds, the return time or the friction bound")
+    inner = [r for r in region if r.return_s <= margin * return_time_s and 2 * r.zeta * r.omega_n < margin * friction]
+    pool = inner or list(region)
+    best = max(r.band for r in pool)
+    tied = [r for r in pool if r.band >= best * (1 - rtol)]
+    return min(tied, key=lambda r: (r.omega_n, r.zeta))
+
+
+def on_grid_edge(point: Admissible, zetas: Sequence[float] = DEFAULT_ZETAS,
+                 omegas: Sequence[float] = DEFAULT_OMEGAS) -> bool:
+    """Is the point on the border of the grid searched (then the grid, not the constraints, bounded the choice)?"""
+    return point.zeta in (min(zetas), max(zetas)) or point.omega_n in (min(omegas), max(omegas))
+
+
+@dataclass(frozen=True, slots=True)
+class Verification:
+    """The classical core simulated at one point and gain on the design pulse (SI)."""
+
+    peak_position: float
+    return_velocity: float
+    return_acceleration: float
+    perceived_onset: float
+    back_after_s: float
+    ok: bool
+
+
+def verify(point: Admissible, k: float, *, pmax: float, accel: float, duration: float,
+           v_threshold: float = V_THRESHOLD, a_threshold: float = A_THRESHOLD, return_time_s: float = RETURN_TIME_S,
+           dt: float = 0.002, rtol: float = 1e-3) -> Verification:
+    """Simulate services/cueing/classical.py (ωb = 0: eq. 23, limits out of the way) on the design pulse at gain
+    ``k`` and check Pmax, the return's velocity and acceleration thresholds, the return time and the onset's
+    perception (each within ``rtol`` for the discretisation)."""
+    from services.cueing import classical
+    from services.cueing.base import MotionLimits
+
+    wide = MotionLimits(1e9, 1e9, 1e9, 0.0, 0.0)
+    p = classical.ClassicalParams(dt=dt, limits=wide, K=k, omega_n=point.omega_n, zeta=point.zeta, omega_b=0.0)
+    n_on = round(duration / dt)
+    u = np.concatenate((np.full(n_on, accel), np.zeros(round((return_time_s + 10.0) / dt))))
+    cues, _ = classical.run(u, p)
+    x, v, a = cues[:, 0], cues[:, 1], cues[:, 2]
+    ix = int(np.argmax(np.abs(x)))
+    iv = ix + int(np.argmax(np.abs(v[ix:])))
+    peak = float(np.abs(x[ix]))
+    ret_v, ret_a = float(np.abs(v[iv])), float(np.max(np.abs(a[iv:])))
+    back = np.flatnonzero(np.abs(x[ix:]) <= RETURN_FRACTION * peak)
+    back_s = float((ix + back[0]) * dt - duration) if back.size else math.inf
+    coarse = max(1, round(PERCEPTION_DT / dt))
+    vc = np.concatenate(([0.0], v[coarse - 1::coarse]))  # at rest before, then the end of each coarse sample
+    perceived, _ = _vestibular(dt * coarse).perceive_force(np.diff(vc) / (dt * coarse))
+    onset = float(np.max(perceived * math.copysign(1.0, accel)))
+    ok = (peak <= pmax * (1 + rtol) and ret_v <= v_threshold * (1 + rtol) and ret_a <= a_threshold * (1 + rtol)
+          and back_s <= return_time_s * (1 + rtol) + dt and onset >= perceived_threshold() * (1 - rtol))
+    return Verification(peak, ret_v, ret_a, onset, back_s, ok)

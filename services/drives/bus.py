@@ -214,6 +214,11 @@ class Counters:
     sync_ns_total: int = 0
     sync_ns_max: int = 0
     last_malformed: str = ""
+    heartbeat_late_s_max: float = 0.0
+    """The heartbeat thread's largest wake-up delay past its deadline [s] (a stalled process shows here first)."""
+
+
+HEARTBEAT_LATE_WARN_S = 0.02  # [s] a heartbeat thread this late is logged (a master's timeout is a few periods)
 
 
 class _NoTask:
@@ -498,10 +503,18 @@ class DriveBus:
         return wait
 
     def _heartbeat_loop(self) -> None:
+        c = self.counters
         while not self.stop_event.is_set():
-            wait = self.tick()
-            if self._hb_wake.wait(max(wait, 0.0)):
+            wait = max(self.tick(), 0.0)
+            planned = self.clock() + wait
+            if self._hb_wake.wait(wait):
                 self._hb_wake.clear()
+                continue
+            late = self.clock() - planned
+            if late > c.heartbeat_late_s_max:
+                c.heartbeat_late_s_max = late
+                if late > HEARTBEAT_LATE_WARN_S:
+                    log.warning("heartbeat thread woke %.0f ms late (the process was stalled)", late * 1e3)
 
     # --- status ---------------------------------------------------------------------------------------
 
@@ -513,6 +526,7 @@ class DriveBus:
             "send_errors": c.send_errors, "last_malformed": c.last_malformed,
             "sync_us_mean": round(c.sync_ns_total / c.syncs / 1000.0, 1) if c.syncs else 0.0,
             "sync_us_max": round(c.sync_ns_max / 1000.0, 1),
+            "heartbeat_late_ms_max": round(c.heartbeat_late_s_max * 1e3, 1),
         }
         for s in self.slaves:
             a = s.axis

@@ -102,16 +102,20 @@ def test_tune_writes_the_region_and_the_choice(tmp_path: Path) -> None:
                  "--plot", str(png)]) == 0
     doc = json.loads(out.read_text())
     region = doc["admissible"]
-    assert region and all(len(r) == 3 and r[0] > 1 and r[2] > 0 for r in region)
+    assert region and all(len(r) == 5 and r[0] > 1 and 0 < r[2] <= r[3] for r in region)
+    assert len(region) < doc["inputs"]["grid_points"]                       # the region rules points out
+    assert doc["verified"] == {"points": len(region), "failed": []}
     chosen = doc["chosen"]
-    assert set(chosen) == {"zeta", "omega_n", "k"}
-    assert chosen["k"] == max(r[2] for r in region)
-    assert all(2 * z * w < doc["inputs"]["friction_per_s"] for z, w, _ in region)   # eq. (30)
+    assert chosen["k_min"] < chosen["k"] < chosen["k_max"] and not chosen["on_grid_edge"]
+    assert all(2 * z * w < doc["inputs"]["friction_per_s"] for z, w, *_ in region)   # eq. (30)
+    assert all(r[4] <= doc["inputs"]["return_time_s"] for r in region)
     assert png.read_bytes()[:4] == b"\x89PNG"
-    # a displacement budget ten times smaller admits only smaller gains
-    small = tmp_path / "small.json"
-    assert main(["tune", "--pmax", "0.06", "--accel", "3", "--duration", "3", "--json", str(small)]) == 0
-    assert json.loads(small.read_text())["chosen"]["k"] < chosen["k"]
+    # a longer return time admits slower washouts: a region that contains the first
+    longer = tmp_path / "longer.json"
+    assert main(["tune", "--pmax", "0.6", "--accel", "3", "--duration", "3", "--return-time", "10",
+                 "--json", str(longer)]) == 0
+    wide = {(r[0], r[1]) for r in json.loads(longer.read_text())["admissible"]}
+    assert {(r[0], r[1]) for r in region} < wide
 
 
 def test_optimize_improves_and_its_parameters_reproduce(platoon_csv: Path, tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from services.cueing import tuning as tu
+from services.platform.plant import RailParams
 
 CASES = [(1.0, 1.05, 1.0), (0.7, 1.4, 2.0), (0.3, 2.5, 5.0), (1.0, 3.0, 0.3)]  # (K, ζ, ωn)
 
@@ -130,30 +131,37 @@ def test_short_pulse_tends_to_the_corrected_impulse_criteria() -> None:
 def test_defaults_from_the_sources() -> None:
     assert tu.A_THRESHOLD == 0.17  # Reid & Nahon 1985
     assert math.isclose(tu.V_THRESHOLD, 0.17 * 5.33 * 0.66 / 13.2, rel_tol=1e-12)  # a_s τL τS / τa
-    # f1/J1 of eq. (11) with the appendix's parameters, by hand: f1 = 2π/0.025·0.0405 + 0.025/(2π·0.9)·0.1
+    # f0 of eq. (30) by hand from the appendix: J1 of eq. (11); f1 = the guide's viscous term only (f_s1 is a Coulomb
+    # torque, as services/platform/plant.py reads it), plus the back-EMF k_t·(2π k_e/p)/R of the DC actuator
     j1 = 2 * math.pi / 0.025 * (98e-5 + 17e-5) + 0.025 / (2 * math.pi * 0.9) * 180
-    f1 = 2 * math.pi / 0.025 * 0.0405 + 0.025 / (2 * math.pi * 0.9) * 0.1
-    assert math.isclose(tu.FRICTION_F0, f1 / j1, rel_tol=1e-12)
-    assert 9.3 < tu.FRICTION_F0 < 9.5
+    k_e = 135.0 / (1000 * 2 * math.pi / 60)  # 135 V/krpm in V·s/rad
+    f1 = 0.025 / (2 * math.pi * 0.9) * 0.1 + 1.07 * (2 * math.pi / 0.025 * k_e) / 2.47
+    assert math.isclose(tu.FRICTION_F0, f1 / j1, rel_tol=1e-9)
+    assert 125 < tu.FRICTION_F0 < 135
+    assert tu.friction_f0(RailParams()) == tu.FRICTION_F0
+    assert tu.RETURN_TIME_S == 5.0     # the platoon trace's shortest quiet phase after a manoeuvre
 
 
 DESIGN = {"pmax": 0.6, "accel": 3.0, "duration": 3.0}
 
 
-def _region(friction: float = tu.FRICTION_F0) -> list[tuple[float, float, float]]:
+def _region(friction: float = tu.FRICTION_F0) -> list[tu.Admissible]:
     return tu.admissible_region(pmax=DESIGN["pmax"], accel=DESIGN["accel"], duration=DESIGN["duration"],
                                 friction=friction)
 
 
+REGION = _region()
+
+
 def test_region_agrees_with_simulation_inside_and_outside() -> None:
-    """The issue's invariant: admissible (ζ, ωn, K) stay below Pmax (and the thresholds) in simulation; just
-    above K_max they do not."""
+    """The issue's invariant: admissible (ζ, ωn) at K_max stay below Pmax and the return thresholds in simulation
+    (scipy, continuous time); just above K_max they do not."""
     vs, as_ = tu.V_THRESHOLD, tu.A_THRESHOLD
-    region = _region()
-    assert len(region) > 20
+    assert len(REGION) > 20
     rng = np.random.default_rng(3)
-    for idx in rng.choice(len(region), size=12, replace=False):
-        z, w, k = region[int(idx)]
+    for idx in rng.choice(len(REGION), size=12, replace=False):
+        r = REGION[int(idx)]
+        z, w, k = r.zeta, r.omega_n, r.k_max
         t, x, v, a = _pulse_sim(k, z, w, DESIGN["accel"], DESIGN["duration"], n=20001)
         px, pv, pa = _return_phase(t, x, v, a)
         assert px <= DESIGN["pmax"] * (1 + 1e-9)
@@ -165,30 +173,73 @@ def test_region_agrees_with_simulation_inside_and_outside() -> None:
             assert px > DESIGN["pmax"] or pv > vs or pa > as_
 
 
-def test_points_outside_by_position_overshoot_pmax() -> None:
-    # without the vestibular thresholds, K_max is set by Pmax alone: simulate at K_max and 1 % above it
-    for z, w in [(1.1, 2.5), (2.0, 1.0), (1.5, 4.0)]:
-        k = tu.k_max(z, w, pmax=0.6, accel=3.0, duration=3.0, v_threshold=math.inf, a_threshold=math.inf,
-                     k_limit=math.inf)
-        _, x, _, _ = _pulse_sim(k, z, w, 3.0, 3.0)
-        assert np.abs(x).max() == pytest.approx(0.6, rel=1e-6)
-        _, x, _, _ = _pulse_sim(1.01 * k, z, w, 3.0, 3.0)
-        assert np.abs(x).max() > 0.6
+def test_every_admissible_point_passes_the_simulation_of_the_classical_core() -> None:
+    """tune's own check, at each point's chosen gain: services/cueing/classical.py (ωb = 0) on the design pulse."""
+    for r in REGION:
+        v = tu.verify(r, r.k, **DESIGN)
+        assert v.ok, (r, v)
+    # and a gain outside a point's band fails it: above k_max the return is felt, below k_min the onset is not
+    mid = tu.choose(REGION)
+    assert not tu.verify(mid, 1.05 * mid.k_max, **DESIGN).ok
+    low = tu.verify(mid, 0.95 * mid.k_min, **DESIGN)
+    assert not low.ok and low.perceived_onset < tu.perceived_threshold()
+
+
+def test_perception_rules_points_out_on_both_sides() -> None:
+    """Fig. 8's region is bounded by the constraints, not by the grid: slow washouts miss the return time, fast ones
+    give a cue too brief to be perceived within the return thresholds; the chosen point is inside."""
+    n = len(tu.DEFAULT_ZETAS) * len(tu.DEFAULT_OMEGAS)
+    assert 0 < len(REGION) < 0.1 * n
+    assert tu.return_time(1.5, 0.5, 3.0) > tu.RETURN_TIME_S            # slow: not back in time
+    fast = (1.05, 9.9)
+    k_lo = tu.perceived_threshold() / tu.perceived_onset(*fast, 3.0, 3.0)
+    assert k_lo > tu.k_max(*fast, pmax=0.6, accel=3.0, duration=3.0)  # fast: the band is empty
+    c = tu.choose(REGION)
+    assert not tu.on_grid_edge(c)
+    assert c.k_min < c.k < c.k_max
+    assert c.return_s <= tu.CHOICE_MARGIN * tu.RETURN_TIME_S
+
+
+def test_return_time_matches_the_closed_form_response() -> None:
+    for z, w in [(1.5, 2.0), (4.45, 5.9), (2.5, 3.0)]:
+        ret = tu.return_time(z, w, 3.0)
+        t = np.arange(0.0, 3.0 + ret + 20.0, 1e-3)
+        x, _, _ = tu.pulse_response(t, 1.0, z, w, 1.0, 3.0)
+        peak = float(np.max(x))
+        after = t >= t[int(np.argmax(x))]
+        first = float(t[after][np.flatnonzero(x[after] <= tu.RETURN_FRACTION * peak)[0]])
+        assert first - 3.0 == pytest.approx(ret, abs=2e-3)
+
+
+def test_tunes_choice_for_the_classical_design_pulse_is_what_its_docstring_says() -> None:
+    """classical.ClassicalParams keeps the paper-like defaults and says why not tune's (issue 14): the figures it
+    gives for tune's choice, and that its own K exceeds what tune admits at its (ζ, ωn)."""
+    from services.cueing import classical
+    from services.cueing.base import cabin_limits
+
+    pmax = classical.TRAVEL_MARGIN * cabin_limits().position_m
+    a, t = classical.DESIGN_PULSE_MPS2, classical.DESIGN_PULSE_S
+    c = tu.choose(tu.admissible_region(pmax=pmax, accel=a, duration=t))
+    assert (c.zeta, c.omega_n) == (4.45, 5.9) and c.k_min < 0.95 < c.k_max
+    assert tu.verify(c, 0.95, pmax=pmax, accel=a, duration=t).ok
+    d = classical.ClassicalParams()
+    assert tu.k_max(d.zeta, d.omega_n, pmax=pmax, accel=a, duration=t) < d.K
 
 
 def test_friction_condition_and_choice() -> None:
-    region = _region()
-    assert all(2 * z * w < tu.FRICTION_F0 and z > 1 and k > 0 for z, w, k in region)
+    assert all(2 * r.zeta * r.omega_n < tu.FRICTION_F0 and r.zeta > 1 and r.k_min <= r.k_max for r in REGION)
     # a tighter friction bound removes exactly the points that violate it
-    tight = _region(friction=4.0)
-    assert tight == [r for r in region if 2 * r[0] * r[1] < 4.0]
-    _, w, k = tu.choose(region)
-    assert k == max(r[2] for r in region)
-    assert w == min(r[1] for r in region if r[2] >= k * (1 - 1e-9))
+    tight = _region(friction=30.0)
+    assert tight == [r for r in REGION if 2 * r.zeta * r.omega_n < 30.0] and len(tight) < len(REGION)
+    c = tu.choose(REGION)
+    inner = [r for r in REGION if r.return_s <= tu.CHOICE_MARGIN * tu.RETURN_TIME_S]
+    assert c.band == max(r.band for r in inner)
     with pytest.raises(ValueError):
         tu.choose([])
-    # tie-break: equal K → smaller ωn, then smaller ζ
-    assert tu.choose([(2.0, 3.0, 0.5), (1.5, 2.0, 0.5), (1.2, 2.0, 0.5), (1.1, 5.0, 0.4)]) == (1.2, 2.0, 0.5)
+    # tie-break: equal band → smaller ωn, then smaller ζ
+    pts = [tu.Admissible(2.0, 3.0, 0.5, 1.0, 1.0), tu.Admissible(1.5, 2.0, 0.4, 0.8, 1.0),
+           tu.Admissible(1.2, 2.0, 0.3, 0.6, 1.0), tu.Admissible(1.1, 5.0, 0.5, 0.9, 1.0)]
+    assert tu.choose(pts) == pts[2]
 
 
 def test_k_max_edge_cases() -> None:
