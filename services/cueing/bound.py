@@ -97,9 +97,9 @@ def offline_optimum(ax: FloatArray, dt: float, limits: MotionLimits, *, tilt: bo
     solver = osqp.OSQP()
     solver.setup(sp.triu(pm, format="csc"), np.zeros(nxi + n * nu), am, lo, hi, verbose=False, eps_abs=1e-7,
                  eps_rel=1e-7, max_iter=max_iter, polishing=True)
-    res = solver.solve()
-    z = np.asarray(res.x, float)
-    if not np.all(np.isfinite(z)):
+    res = solver.solve(raise_error=False)  # the status says what happened (checked below)
+    z = np.asarray(res.x if res.x is not None else [np.nan], float)
+    if z.size != nxi + n * nu or not np.all(np.isfinite(z)):
         raise RuntimeError(f"the offline optimum was not found (OSQP: {res.info.status})")
     xi = z[:nxi].reshape(n, nx)
     uu = z[nxi:].reshape(n, nu)

@@ -114,3 +114,16 @@ def test_the_offline_optimum_bounds_every_algorithm_on_the_platoon_trace() -> No
         assert b.ratio < 1.0
         for name in ("classical", "adaptive", "optimal"):
             assert b.ratio < cabin(name, cond, ax)[0], (cond, name)
+
+
+def test_the_offline_optimum_refuses_what_it_cannot_solve() -> None:
+    lim = condition("S-Off").limits
+    with pytest.raises(ValueError, match="shorter than two intervals"):
+        bound.offline_optimum(np.zeros(5), DT, lim, tilt=False)
+    with pytest.raises(ValueError, match="must be > 0"):
+        bound.offline_optimum(np.zeros(500), DT, lim, tilt=False, h=0.0)
+    # non-finite samples are held, as every algorithm holds them: the optimum of a still vehicle is not to move
+    ax = np.zeros(600)
+    ax[100:110] = np.nan
+    b = bound.offline_optimum(ax, DT, lim, tilt=False)
+    assert b.status == "solved" and np.max(np.abs(b.cues[:, 0])) < 1e-6 and b.rms_perceived_error_mps2 < 1e-6
