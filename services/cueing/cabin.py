@@ -2,7 +2,7 @@
 where the condition moves the seat, the seat renders the cue's tilt with the bust restitution (issue 14). The
 figures are the whole cabin's (evaluate.evaluate_cabin), beside the cabin that does not move.
 
-Used by the tests of the defaults and by ``make bench``; the CLI's ``--part`` figures are the same computation.
+Used by the tests of the defaults, by ``make bench`` and by the CLI's ``--part`` figures (:func:`render_seat`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,18 @@ class ConditionRun:
         return float(self.summary["onset_rms_perceived_error_mps2"]) / e0 if e0 > 0 else 0.0
 
 
+def render_seat(ax: FloatArray, cues: FloatArray, cond: str | None, part: str, dt: float, *,
+                pitch_rate_vehicle: FloatArray | None = None
+                ) -> tuple[seat_cueing.SeatCueingParams, FloatArray, evaluate.Evaluation]:
+    """The seat ``part`` in ``cond`` (None: full) rendering ``cues``' tilt with its bust restitution, the rail's
+    acceleration where it moves; returns the seat's parameters, its (N, 7) and the whole cabin's evaluation."""
+    sp = seat_cueing.params_for(part, cond, dt)
+    seat, _ = seat_cueing.run(ax, sp, a_platform=cues[:, 2] if sp.rail_on else None, tilt=cues[:, 3:5])
+    ev = evaluate.evaluate_cabin(ax, cues, seat[:, :3], dt, head_radius=sp.bust.head_radius,
+                                 pitch_rate_vehicle=pitch_rate_vehicle)
+    return sp, seat, ev
+
+
 def run_condition(name: str, cond: str, ax: FloatArray, dt: float, *, part: str = "seat",
                   pitch_rate_vehicle: FloatArray | None = None, params: Any = None) -> ConditionRun:
     """``name``'s defaults (or ``params``) in condition ``cond`` on ``ax`` [m/s²] at ``dt``; the seat ``part`` renders
@@ -48,10 +60,7 @@ def run_condition(name: str, cond: str, ax: FloatArray, dt: float, *, part: str 
     cues, state = alg.run(ax, p)
     seat: FloatArray | None = None
     if c.seat:
-        sp = seat_cueing.params_for(part, cond, dt)
-        seat, _ = seat_cueing.run(ax, sp, a_platform=cues[:, 2] if c.rail else None, tilt=cues[:, 3:5])
-        ev = evaluate.evaluate_cabin(ax, cues, seat[:, :3], dt, head_radius=sp.bust.head_radius,
-                                     pitch_rate_vehicle=pitch_rate_vehicle)
+        _, seat, ev = render_seat(ax, cues, cond, part, dt, pitch_rate_vehicle=pitch_rate_vehicle)
     else:
         ev = evaluate.evaluate(ax, cues, dt, pitch_rate_vehicle=pitch_rate_vehicle)
     summary = evaluate.summary(name, c.seat, dt, ax, cues, ev, c.limits)

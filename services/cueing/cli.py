@@ -29,13 +29,9 @@ def _cabin_figures(trace: Trace, cues: FloatArray, cond: str | None, part: str) 
     """The tilt as this cabin renders it: the rail has no pitch axis, the seat does (issue 14). The seat (``part``,
     in ``cond``) runs its bust restitution plus the algorithm's tilt channel, and the whole cabin is judged:
     ``cabin_rms_perceived_error_mps2`` beside the no-motion figure, the seat's largest angle and rate."""
-    from services.cueing import evaluate
-    from services.seat import cueing as seat_cueing
+    from services.cueing.cabin import render_seat
 
-    sp = seat_cueing.params_for(part, cond, trace.dt)
-    seat, _ = seat_cueing.run(trace.ax, sp, a_platform=cues[:, 2] if sp.rail_on else None, tilt=cues[:, 3:5])
-    ev = evaluate.evaluate_cabin(trace.ax, cues, seat[:, :3], trace.dt, head_radius=sp.bust.head_radius,
-                                 pitch_rate_vehicle=trace.pitch_rate)
+    sp, seat, ev = render_seat(trace.ax, cues, cond, part, trace.dt, pitch_rate_vehicle=trace.pitch_rate)
     err = ev.perceived_vehicle - ev.perceived_sim
     return {"cabin_part": part, "cabin_seat_on": sp.active,
             "cabin_rms_perceived_error_mps2": float(np.sqrt(np.mean(err * err))),

@@ -108,6 +108,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from services.cueing import classical
+from services.cueing.base import MotionLimits
 from services.cueing.lti import FloatArray
 from services.cueing.maneuvers import PLATOON_PHASES
 from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, OtolithParams, Vestibular
@@ -481,9 +483,6 @@ def verify(point: Admissible, k: float, *, pmax: float, accel: float, duration: 
     """Simulate services/cueing/classical.py (ωb = 0: eq. 23, limits out of the way) on the design pulse at gain
     ``k`` and check Pmax, the return's velocity and acceleration thresholds, the return time and the onset's
     perception (each within ``rtol`` for the discretisation)."""
-    from services.cueing import classical
-    from services.cueing.base import MotionLimits
-
     wide = MotionLimits(1e9, 1e9, 1e9, 0.0, 0.0)
     p = classical.ClassicalParams(dt=dt, limits=wide, K=k, omega_n=point.omega_n, zeta=point.zeta, omega_b=0.0)
     n_on = round(duration / dt)
