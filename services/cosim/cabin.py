@@ -168,7 +168,9 @@ class Cabin:
             self.vehicle = VehicleRunner(load_vehicle_params(), dt=self.dt, automatic=True)
             self.vehicle.reset(road.spawn_x, road.spawn_y, road.spawn_yaw)
             # the seat renders the cueing's tilt where the condition moves it (issue 14)
-            self.cueing = CueingRunner(o.algorithm, limits, 1.0 / cue_hz, tilt=cond.seat if cond is not None else True)
+            tilt = cond.seat if cond is not None else True
+            self.cueing = CueingRunner(o.algorithm, limits, 1.0 / cue_hz, tilt=tilt,
+                                       seat=seat_cueing.params_for("seat", o.condition, 1.0 / cue_hz) if tilt else None)
             self.seat = SeatRunner(seat_cueing.params_for("seat", o.condition, 1.0 / o.seat_hz),
                                    o.condition or "full")
             self.wheel = WheelLoop(HapticsRunner(hp), o.gateway.sync_hz)   # in the SYNC loop, as live

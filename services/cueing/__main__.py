@@ -12,6 +12,8 @@ from services.common.cli import Parser, add_bus_arguments, add_realtime_argument
 from services.cueing import algorithms
 from services.cueing.base import cabin_limits, condition
 from services.cueing.node import CueingRunner, run_node
+from services.seat import cueing as seat_cueing
+from services.seat.cueing import SeatCueingParams
 
 
 def parser(prog: str = "minisim-cueing") -> Parser:
@@ -22,6 +24,8 @@ def parser(prog: str = "minisim-cueing") -> Parser:
     p.add_argument("--rate", type=rate_hz, default=None, metavar="HZ",
                    help=f"algorithm rate; default {rates.CUEING_HZ:g} (vehicle/state's), "
                         f"{rates.CUEING_MPC_HZ:g} for mpc")
+    p.add_argument("--part", choices=("seat", "back"), default="seat",
+                   help="the seat part that renders the tilt, as minisim-seat --part (mpc plans its whole motion)")
     add_realtime_argument(p, "the cueing's thread")
     t = p.add_mutually_exclusive_group()
     t.add_argument("--tilt", dest="tilt", action="store_true", default=None,
@@ -36,12 +40,18 @@ def tilt_default(condition_name: str | None, flag: bool | None) -> bool:
     return condition(condition_name or "full").seat if flag is None else bool(flag)
 
 
+def seat_model(condition_name: str | None, part: str, dt: float, tilt: bool) -> SeatCueingParams | None:
+    """The seat that renders the tilt (for the algorithms that model it: mpc); None without tilt."""
+    return seat_cueing.params_for(part, condition_name, dt) if tilt else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         limits = condition(args.condition).limits if args.condition else cabin_limits()
         rate = args.rate or rates.cueing_hz(args.algorithm)
-        runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=tilt_default(args.condition, args.tilt),
-                              params_file=args.params)
+        tilt = tilt_default(args.condition, args.tilt)
+        seat = seat_model(args.condition, args.part, 1.0 / rate, tilt)
+        runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=tilt, params_file=args.params, seat=seat)
         return run_node(node, runner, realtime=args.realtime)
 
     return run_service("minisim-cueing", "cueing", parser(), argv, body)

@@ -57,23 +57,27 @@ def get(name: str) -> Algorithm:
 
 
 def make_params(alg: Algorithm, *, limits: MotionLimits, dt: float, tilt: bool,
-                params_file: str | Path | None = None) -> Any:
+                params_file: str | Path | None = None, seat: Any = None) -> Any:
     """Defaults of ``alg`` (the module's ``params_for`` when it has one), overridden by ``[<name>]`` of a TOML file.
 
     ``dt``, ``tilt`` and ``limits`` always come from the arguments (the CLI's ``--rate``, ``--tilt``,
-    ``--condition``), not from the file.
+    ``--condition``), not from the file. ``seat``: the seat that renders the tilt (services.seat.cueing's
+    SeatCueingParams), given to the algorithms whose parameters model it (a ``seat`` field: mpc) when the tilt is on.
     """
     factory = getattr(alg.module, "params_for", None)
     base = factory(limits, dt, tilt) if callable(factory) else alg.params_cls(dt=dt, tilt=tilt, limits=limits)
+    if seat is not None and tilt and "seat" in {f.name for f in dataclasses.fields(alg.params_cls)}:
+        base = dataclasses.replace(base, seat=seat)
     if params_file is None:
         return base
     doc = load_toml(params_file)
     table = doc.get(alg.name, doc if not any(k in doc for k in ALGORITHMS) else {})
     if not isinstance(table, dict):
         raise ConfigError(f"{params_file}: [{alg.name}] must be a table")
-    for reserved in ("dt", "tilt", "limits"):
+    for reserved in ("dt", "tilt", "limits", "seat"):
         if reserved in table:
-            raise ConfigError(f"{params_file}:{alg.name}.{reserved}: set by --rate/--tilt/--condition, not the file")
+            raise ConfigError(f"{params_file}:{alg.name}.{reserved}: set by --rate/--tilt/--condition/--part, "
+                              "not the file")
     overrides: Any = from_mapping(alg.params_cls, table, f"{params_file}:{alg.name}")
     changed = {f.name: getattr(overrides, f.name) for f in dataclasses.fields(alg.params_cls)
                if f.name in table}

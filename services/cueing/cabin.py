@@ -56,7 +56,8 @@ def run_condition(name: str, cond: str, ax: FloatArray, dt: float, *, part: str 
     the tilt (``seat`` or ``back``)."""
     c = condition(cond)
     alg = algorithms.get(name)
-    p = params if params is not None else algorithms.make_params(alg, limits=c.limits, dt=dt, tilt=c.seat)
+    sp = seat_cueing.params_for(part, cond, dt) if c.seat else None  # the seat, for the algorithms that model it
+    p = params if params is not None else algorithms.make_params(alg, limits=c.limits, dt=dt, tilt=c.seat, seat=sp)
     cues, state = alg.run(ax, p)
     seat: FloatArray | None = None
     if c.seat:

@@ -43,9 +43,12 @@ def _run_one(alg_name: str, trace: Trace, *, tilt: bool, limits: MotionLimits, p
              preview: bool = False, cond: str | None = None, part: str = "seat"
              ) -> tuple[FloatArray, dict[str, Any], Any]:
     from services.cueing import evaluate
+    from services.seat import cueing as seat_cueing
 
     alg = algorithms.get(alg_name)
-    p = algorithms.make_params(alg, limits=limits, dt=trace.dt, tilt=tilt, params_file=params_file)
+    # with tilt the seat renders it: an algorithm that models the seat (mpc) plans its whole motion
+    seat = seat_cueing.params_for(part, cond, trace.dt) if tilt else None
+    p = algorithms.make_params(alg, limits=limits, dt=trace.dt, tilt=tilt, params_file=params_file, seat=seat)
     cues, state = alg.run(trace.ax, p, None, preview=preview)
     ev = evaluate.evaluate(trace.ax, cues, trace.dt, pitch_rate_vehicle=trace.pitch_rate)
     summary = evaluate.summary(alg_name, tilt, trace.dt, trace.ax, cues, ev, limits)
@@ -170,7 +173,8 @@ def summary_markdown(summaries: list[dict[str, Any]], source: str, cond: str | N
              f"Condition: {cond or 'full rail'}; limits: {json.dumps(summaries[0]['limits']) if summaries else ''}",
              "", "With tilt, 'RMS perceived error' assumes a platform that pitches; this cabin's rail does not, its "
              "seat renders the tilt: 'cabin' is that whole cabin (rail, seat angle and the head's swing), with the "
-             "seat's largest rate.",
+             "seat's largest rate. mpc models the seat: it plans the seat's whole motion and sends it less the bust "
+             "restitution the seat adds itself, so for mpc only 'cabin' compares.",
              "", "| " + " | ".join(c[0] for c in cols) + " |", "|" + "---|" * len(cols)]
     for s in summaries:
         cabin = s.get("cabin_rms_perceived_error_mps2")

@@ -58,6 +58,17 @@ Modes: *causal* (the vehicle's current ax held over the horizon — live use; :f
 default) and *preview* (the future of the trace is known: ``run(ax, p, s, preview=True)`` uses the mean of the
 future samples over each prediction interval; ``step(s, ax, p, preview=future)`` takes them explicitly).
 
+The seat in the model (issue 14, ``p.seat``: services.seat.cueing.SeatCueingParams, given with the tilt on). In
+this cabin the tilt is rendered by the seat, which adds its own bust restitution (eq. 38–39, a classical washout of
+ax) to the tilt it receives and limits the sum (services/seat/cueing.py). With ``p.seat`` the QP's θ and ω are the
+*seat's* whole angle and rate, within the seat's limits, and its angular acceleration is bounded too: the rate
+changes by at most θ̈_max·h̄ between intervals (h̄ the spacing of their midpoints) and by θ̈_max·dt from the rate
+applied last sample — without it the QP reversed the rate within two samples and the seat's envelope, which must
+ramp, lagged its plan by up to 0.9°. This module steps the same bust washout on the same ax as the seat
+(``MpcState.bust``) and sends the plan less the bust's share, so the seat renders the plan. Not modelled: the
+head's tangential acceleration −r·θ̈ (evaluate.evaluate_cabin; 0.004 of the platoon figure's 0.685). Without a
+seat model the tilt is rendered as sent (a platform that pitches), and the bust, if any, adds to it unplanned.
+
 Fallback: if OSQP does not return ``solved``, raises, or the solve takes longer than ``p.max_solve_s`` (wall
 clock; OSQP's own ``time_limit`` can be set with ``p.time_limit``), that sample uses the classical washout
 (services/cueing/classical.py, ``params_for(limits, dt, tilt)``), whose state is stepped every sample alongside so
@@ -90,6 +101,8 @@ from services.common.physics import G
 from services.cueing.base import Cue, EnvelopeParams, EnvelopeState, MotionLimits, envelope_step, guard, guard_array
 from services.cueing.lti import FloatArray, zoh
 from services.cueing.vestibular import OtolithParams
+from services.seat import cueing as seat_cueing
+from services.seat.cueing import SeatCueingParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,10 +118,11 @@ class MpcParams:
     w_x: float = 2.0  # [s⁻¹ m⁻²] position: washout toward the centre of the rail
     w_v: float = 1.0  # [s⁻¹ (m/s)⁻²] velocity
     w_a: float = 0.01  # [s⁻¹ (m/s²)⁻²] acceleration
-    w_tilt: float = 1.0  # [s⁻¹ rad⁻²] tilt angle
+    w_tilt: float = 50.0  # [s⁻¹ rad⁻²] tilt angle: a held tilt must come back at ≤ 3 °/s (1 held it too long)
     w_tilt_rate: float = 10.0  # [s⁻¹ (rad/s)⁻²] tilt rate
     w_jerk: float = 1e-2  # [s (m/s²)⁻²] input change: ∫ (da/dt)² dt
     w_tilt_acc: float = 1e-3  # [s (rad/s)⁻²] tilt-rate change (0.1 held the tilt back: the seat's envelope smooths it)
+    seat: SeatCueingParams | None = None  # the seat that renders the tilt (module docstring); None: as sent
     max_solve_s: float = 0.004  # [s] wall-clock budget of one solve; over it → classical fallback for the sample
     time_limit: float = 0.0  # [s] OSQP's own time_limit setting (0: off)
     max_iter: int = 1000  # OSQP iterations per solve (not solved within → fallback)
@@ -140,6 +154,7 @@ class MpcState(NamedTuple):
     fallbacks: int  # samples that used the classical fallback
     last_solve_s: float  # [s] wall clock of the last solve (measured, never asserted)
     max_solve_s: float  # [s] longest solve so far
+    bust: object = None  # the seat's bust-restitution washout (ClassicalState) as the seat steps it; None: no seat
 
 
 class Prediction(NamedTuple):
@@ -295,6 +310,17 @@ class _Solver:
             if tilt:
                 row([(ui(k, 1), 1.0)], -rmax, rmax)
                 row([(xi(k + 1, 2), 1.0)], -tmax, tmax)
+        # the seat's angular acceleration: the rate changes by at most θ̈_max·h̄ from one interval to the next (h̄ the
+        # spacing of their midpoints), and by θ̈_max·dt from the rate applied last sample (bounds set per solve)
+        self.seat = _seat(p)
+        self.row_acc0 = -1
+        if self.seat is not None:
+            acc = self.seat.accel_max
+            self.row_acc0 = r
+            row([(ui(0, 1), 1.0)], -rmax, rmax)
+            for k in range(1, n):
+                hbar = 0.5 * (float(h[k - 1]) + float(h[k]))
+                row([(ui(k, 1), 1.0), (ui(k - 1, 1), -1.0)], -acc * hbar, acc * hbar)
         self.rows_x = np.arange(r, r + 3 * n, 3)  # rows of x_k, v_k, x_k + T_b v_k for nodes k = 1..N
         for k in range(n):
             row([(xi(k + 1, 0), 1.0)], -xmax, xmax)
@@ -343,6 +369,10 @@ class _Solver:
         lo[nx:self.neq] = d
         hi[nx:self.neq] = d
         relaxed = self.widen(xi0, lo, hi)
+        if self.seat is not None:
+            step = self.seat.accel_max * float(self.h[0])
+            lo[self.row_acc0] = s.rate_prev - step
+            hi[self.row_acc0] = s.rate_prev + step
         q = self.q0.copy()
         q[self.ou] = -2.0 * self.jerk0[0] * s.a_prev
         if self.nu == 2:
@@ -420,9 +450,27 @@ def _classical_params(p: MpcParams) -> Any:
 
 def initial_state(p: MpcParams) -> MpcState:
     sv = _solver(p)
+    sp = _seat(p)
     return MpcState(env=EnvelopeState(), last_input=0.0, nonfinite=0, ze=(0.0, 0.0), a_prev=0.0, rate_prev=0.0,
                     warm_x=(), warm_y=(), rho=sv.rho0, classical=_classical().initial_state(_classical_params(p)),
-                    solves=0, fallbacks=0, last_solve_s=0.0, max_solve_s=0.0)
+                    solves=0, fallbacks=0, last_solve_s=0.0, max_solve_s=0.0,
+                    bust=None if sp is None else _classical().initial_state(seat_cueing.washout_params(sp)))
+
+
+def _seat(p: MpcParams) -> SeatCueingParams | None:
+    """The seat of the model: only with the tilt on (without it the QP has no rotation to plan)."""
+    return p.seat if p.tilt and p.seat is not None else None
+
+
+def _bust_share(s: MpcState, ax: float, p: MpcParams) -> tuple[object, float, float]:
+    """(the bust washout's next state, the bust's share of the seat's angle [rad] and rate [rad/s] this sample):
+    the seat steps the same classical core on the same ax (services/seat/cueing.py, stage 2)."""
+    sp = _seat(p)
+    if sp is None:
+        return s.bust, 0.0, 0.0
+    bs, bc = _classical().step(s.bust, ax, seat_cueing.washout_params(sp))
+    c = seat_cueing.gain(sp)
+    return bs, c * bc.x, c * bc.v
 
 
 def _xi0(s: MpcState, sv: _Solver) -> FloatArray:
@@ -459,6 +507,7 @@ def _step(s: MpcState, ax: float, p: MpcParams, future: FloatArray | None) -> tu
     ax, bad = guard(ax, s.last_input)
     cl = _classical()
     cs, c_cue = cl.step(s.classical, ax, _classical_params(p))
+    bs, th_b, rate_b = _bust_share(s, ax, p)
     w = sv.disturbance(ax, future)
     status, x, y, rho, secs, relaxed = sv.solve(s, _xi0(s, sv), w, p)
     lim, dt = p.limits, p.dt
@@ -471,20 +520,24 @@ def _step(s: MpcState, ax: float, p: MpcParams, future: FloatArray | None) -> tu
         rate = 0.0
         if sv.nu == 2:
             rate = min(max(float(x[sv.ou + 1]), -lim.tilt_rate_radps), lim.tilt_rate_radps)
+            if sv.seat is not None:  # within what the seat's angular acceleration reaches in one sample
+                step = sv.seat.accel_max * dt
+                rate = min(max(rate, s.rate_prev - step), s.rate_prev + step)
         # x, v, tilt from a and the rate by constant-acceleration integration (the envelope's own model)
         ref = Cue(e.x + e.v * dt + 0.5 * a * dt * dt, e.v + a * dt, a, e.tilt + rate * dt, rate)
         pred = _prediction(sv, x, status, secs, relaxed)
-    else:
-        ref = c_cue
-    env, cue = envelope_step(e, ref, EnvelopeParams(limits=lim, dt=dt))
-    ze = _advance(s, sv, cue, ax)
+    else:  # the classical fallback's tilt is its own channel: the seat adds the bust's share to it
+        ref = c_cue._replace(tilt=c_cue.tilt + th_b, tilt_rate=c_cue.tilt_rate + rate_b)
+    env, seat_cue = envelope_step(e, ref, EnvelopeParams(limits=lim, dt=dt))  # with a seat model: the seat's motion
+    ze = _advance(s, sv, seat_cue, ax)
+    cue = seat_cue._replace(tilt=seat_cue.tilt - th_b, tilt_rate=seat_cue.tilt_rate - rate_b)  # less the bust's
     wx, wy, rho_s = s.warm_x, s.warm_y, s.rho
     if status == "solved" and x is not None and y is not None and np.isfinite(x).all() and np.isfinite(y).all():
         wx, wy, rho_s = tuple(x.tolist()), tuple(y.tolist()), rho
-    ns = MpcState(env=env, last_input=ax, nonfinite=s.nonfinite + int(bad), ze=ze, a_prev=cue.a,
-                  rate_prev=cue.tilt_rate, warm_x=wx, warm_y=wy, rho=rho_s, classical=cs,
+    ns = MpcState(env=env, last_input=ax, nonfinite=s.nonfinite + int(bad), ze=ze, a_prev=seat_cue.a,
+                  rate_prev=seat_cue.tilt_rate, warm_x=wx, warm_y=wy, rho=rho_s, classical=cs,
                   solves=s.solves + int(ok), fallbacks=s.fallbacks + int(not ok), last_solve_s=secs,
-                  max_solve_s=max(s.max_solve_s, secs))
+                  max_solve_s=max(s.max_solve_s, secs), bust=bs)
     return ns, cue, pred
 
 

@@ -25,6 +25,7 @@ class CueingRunner:
     dt: float
     tilt: bool = False
     params_file: str | None = None
+    seat: Any = None  # the seat that renders the tilt (SeatCueingParams), for the algorithms that model it (mpc)
     steps: int = 0
     samples: int = 0
     sq_err: float = 0.0
@@ -40,7 +41,7 @@ class CueingRunner:
         self._clock = SampleClock(self.dt, MAX_CATCH_UP)
         self._alg = algorithms.get(self.algorithm)
         self._p = algorithms.make_params(self._alg, limits=self.limits, dt=self.dt, tilt=self.tilt,
-                                         params_file=self.params_file)
+                                         params_file=self.params_file, seat=self.seat)
         self._s = self._alg.initial_state(self._p)
         self._ves = Vestibular.at(self.dt)
         self._zv = self._ves.otolith_state()

@@ -4,10 +4,14 @@ own vestibular models (services/cueing/evaluate.py) — and, where a goal is out
 
 Figures at the time of writing (100 Hz; rel = RMS perceived error / that of no motion):
 
-* with the seat (S-On, the seat back; full, the whole seat) on WLTC: classical 0.24, adaptive 0.23, optimal 0.28,
-  mpc 0.31 (S-On); the seat's rate never above 3 °/s. The offline optimum with full preview (services/cueing/bound.py)
+* with the seat (S-On, the seat back; full, the whole seat) on WLTC: classical 0.24, adaptive 0.235, optimal 0.28,
+  mpc 0.236 (S-On); the seat's rate never above 3 °/s. The offline optimum with full preview (services/cueing/bound.py)
   reaches 0.04 on WLTC and 0.41 on the platoon trace in S-On: the causal algorithms lose to it what they cannot
-  foresee, the tilt's 3 °/s build-up. MPC is not the best causal algorithm with the seat (issue 14 asks it to be);
+  foresee, the tilt's 3 °/s build-up. MPC, with the seat in its model (it plans the seat's whole motion, bust
+  restitution, angular acceleration and all), is the best causal algorithm on the platoon trace (0.68 against
+  0.70–0.72) but only ties with adaptive on WLTC. Its plan rendered exactly, with no head swing, gives 0.234 there:
+  the seat model costs nothing, the gap is the causal prediction (ax held over the horizon) — with preview MPC
+  reaches 0.11 on WLTC and 0.52 on the platoon trace;
 * the rail alone (L-Off, S-Off): classical, adaptive and optimal feel 1.00–1.03× no motion — above it. The cause is
   structural, and tested below: through the otolith, a high-passed rail cue is anti-correlated with the vehicle's
   perceived force (ρ from −0.03 to −0.39 on the two traces), so for a linear washout the error
@@ -19,6 +23,7 @@ Figures at the time of writing (100 Hz; rel = RMS perceived error / that of no m
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from functools import lru_cache
 
@@ -31,6 +36,7 @@ from services.cueing.cabin import run_condition
 from services.cueing.drive_cycles import WLTC3B_PHASES_S, wltc_class3b
 from services.cueing.maneuvers import platoon
 from services.cueing.vestibular import TILT_RATE_THRESHOLD, Vestibular
+from services.seat import cueing as seat_cueing
 
 DT = 0.01
 SEAT_CONDITIONS = ("W-On", "L-On", "S-On", "full")
@@ -69,6 +75,34 @@ def test_with_the_seat_mpc_feels_at_most_04_of_no_motion_on_the_urban_phase() ->
     rel, _, rate = cabin("mpc", "S-On", trace("wltc-low"))
     assert rel <= 0.4, rel
     assert rate <= TILT_RATE_THRESHOLD * (1 + 1e-9)
+
+
+def _mpc(cond: str, ax: np.ndarray, *, seat: bool) -> float:
+    """MPC's whole-cabin ratio in ``cond``, with (its default) or without the seat in its model; no wall-clock
+    budget, so no sample depends on the machine's load."""
+    c = condition(cond)
+    part = "back" if cond == "S-On" else "seat"
+    alg = algorithms.get("mpc")
+    p = algorithms.make_params(alg, limits=c.limits, dt=DT, tilt=True,
+                               seat=seat_cueing.params_for(part, cond, DT) if seat else None)
+    return run_condition("mpc", cond, ax, DT, part=part, params=dataclasses.replace(p, max_solve_s=math.inf)).ratio
+
+
+def test_with_the_seat_in_its_model_mpc_is_the_best_causal_algorithm_on_the_platoon_trace() -> None:
+    """Issue 14: MPC, with the seat in its model, is the best causal algorithm — on the platoon trace in S-On (0.68
+    against 0.70 for optimal and 0.72 for classical and adaptive). Not on WLTC: there it ties with adaptive (0.236
+    against 0.235), see the module docstring."""
+    ax = trace("platoon")
+    rel = _mpc("S-On", ax, seat=True)
+    for name in ("classical", "adaptive", "optimal"):
+        assert rel < cabin(name, "S-On", ax)[0], name
+
+
+def test_on_the_urban_phase_the_seat_model_lowers_mpcs_error() -> None:
+    """Knowing that the seat adds its bust restitution, MPC plans the seat's whole motion: 0.239 against 0.257 on
+    WLTC's urban phase (without the model the bust adds to the planned tilt and over-cues)."""
+    ax = trace("wltc-low")
+    assert _mpc("S-On", ax, seat=True) < _mpc("S-On", ax, seat=False)
 
 
 @pytest.mark.parametrize("tr", ["platoon", "wltc"])

@@ -15,7 +15,9 @@ from services.common.physics import G
 from services.cueing import classical, mpc
 from services.cueing.base import RAIL_OFF, EnvelopeState, MotionLimits, load_conditions, specific_force
 from services.cueing.lti import FloatArray
+from services.cueing.maneuvers import platoon
 from services.cueing.vestibular import OtolithParams, Vestibular
+from services.seat import cueing as seat_cueing
 
 _CONDS = load_conditions()
 LIMITS = [MotionLimits(), _CONDS["L-Off"].limits, _CONDS["S-Off"].limits]
@@ -23,6 +25,7 @@ DT = 0.01
 TOL = 1e-9
 # deterministic runs: no wall-clock budget (a timeout would make a sample depend on the machine's load)
 EXACT = mpc.MpcParams(max_solve_s=math.inf)
+SEAT = seat_cueing.params_for("back", "S-On", DT)  # the seat back of the paper's best condition
 
 
 def _within(cues: FloatArray, lim: MotionLimits, tol: float = TOL) -> None:
@@ -93,9 +96,9 @@ def test_non_finite_samples_are_held_and_counted() -> None:
     assert np.isfinite(c_bad).all()
 
 
-@pytest.mark.parametrize("tilt", [False, True])
-def test_run_equals_two_halves_equals_step_loop(tilt: bool) -> None:
-    p = dataclasses.replace(EXACT, tilt=tilt)
+@pytest.mark.parametrize(("tilt", "seat"), [(False, False), (True, False), (True, True)])
+def test_run_equals_two_halves_equals_step_loop(tilt: bool, seat: bool) -> None:
+    p = dataclasses.replace(EXACT, tilt=tilt, seat=SEAT if seat else None)
     t = np.arange(0, 3, DT)
     ax = 3.0 * np.sin(2 * np.pi * 0.4 * t) + np.where(t > 1.5, -4.0, 0.0)
     c_all, s_all = mpc.run(ax, p)
@@ -279,3 +282,27 @@ def test_preview_has_lower_perceived_error_on_a_square_pulse(tilt: bool) -> None
     # and the causal MPC is not worse than the classical washout it falls back to
     ref, _ = classical.run(ax, classical.params_for(p.limits, DT, tilt))
     assert e_causal < _perceived_rms(ax, ref)
+
+
+def test_with_the_seat_in_its_model_the_seat_renders_the_plan() -> None:
+    """Issue 14: the seat adds its bust restitution to the tilt it receives; MPC plans the seat's whole motion
+    within the seat's angle, rate and angular acceleration and sends it less the bust's share (the same washout on
+    the same ax), so the seat's angle is the plan — on the platoon trace, whose braking reverses the tilt. Without
+    the acceleration bound the QP reversed the rate within two samples and the seat lagged by up to 0.9°."""
+    ax = platoon(DT)[1]
+    p = dataclasses.replace(EXACT, tilt=True, limits=_CONDS["S-On"].limits, seat=SEAT)
+    cues, s = mpc.run(ax, p)
+    assert s.fallbacks == 0
+    seat, _ = seat_cueing.run(ax, SEAT, a_platform=cues[:, 2], tilt=cues[:, 3:5])
+    b, _ = classical.run(ax, seat_cueing.washout_params(SEAT))
+    c = seat_cueing.gain(SEAT)
+    assert np.abs(c * b[:, 0]).max() > math.radians(1.0)  # the bust's share is not negligible
+    plan, plan_rate = cues[:, 3] + c * b[:, 0], cues[:, 4] + c * b[:, 1]
+    assert np.abs(plan).max() <= SEAT.angle_max + TOL
+    assert np.abs(plan_rate).max() <= SEAT.rate_max + TOL
+    assert np.abs(np.diff(plan_rate)).max() <= SEAT.accel_max * DT * (1 + 1e-9)
+    # the seat follows: within the half-sample lag of its stage 5 on the tilt it receives (½·|tilt rate|·dt, the
+    # tilt rate being the plan's less the bust's: ≈ 0.016° here)
+    assert np.abs(seat[:, 0] - plan).max() <= 0.5 * np.abs(cues[:, 4]).max() * DT * (1 + 1e-9)
+    # and its rate, to the seat envelope's correction of that half-sample offset
+    assert np.abs(seat[:, 1] - plan_rate).max() <= math.radians(0.01)

@@ -9,8 +9,8 @@ import pytest
 from services.common.bus import BusOptions, Node
 from services.common.loop import RateLoop
 from services.common.messages import PlatformSetpoint, VehicleState
-from services.cueing.__main__ import tilt_default
-from services.cueing.base import MotionLimits
+from services.cueing.__main__ import seat_model, tilt_default
+from services.cueing.base import MotionLimits, condition
 from services.cueing.node import CueingRunner
 from tests.conftest import Proc, collect, free_port
 
@@ -102,3 +102,14 @@ def test_hostile_vehicle_states_are_dropped_and_counted_and_the_node_keeps_worki
                       if not isinstance(s, str))
         vs = next(ks for ks in status.keys if ks.key == key and ks.direction == "sub")
         assert vs.dropped >= 1 and vs.count >= 200
+
+
+def test_the_node_gives_mpc_the_seat_part_that_renders_its_tilt() -> None:
+    """``--part`` names the seat part (as minisim-seat --part): its bust and limits are MPC's seat model."""
+    back = seat_model("S-On", "back", 0.01, True)
+    seat = seat_model(None, "seat", 0.01, True)
+    assert back is not None and seat is not None
+    assert back.part == "back" and seat.part == "seat" and back.bust != seat.bust
+    assert seat_model("S-On", "back", 0.01, False) is None
+    runner = CueingRunner("mpc", condition("S-On").limits, 0.01, tilt=True, seat=back)
+    assert runner._p.seat == back
