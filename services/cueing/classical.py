@@ -96,6 +96,9 @@ __all__ = [
 ]
 
 
+MAX_FILTER_RADPS = 1e4  # [rad/s] far above the Nyquist frequency of any loop here (1 kHz: 3142 rad/s)
+
+
 @dataclass(frozen=True, slots=True)
 class ClassicalParams:
     """Classical washout parameters (SI). Defaults sized by simulation of a platoon braking manoeuvre.
@@ -145,6 +148,12 @@ class ClassicalParams:
         for name in ("omega_n", "zeta", "omega_lp", "zeta_lp"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        # the filters' coefficients (ω², 2ζω, ω·dt) must be numbers too: 1e200 rad/s is finite, its square is not
+        for w, z, name in ((self.omega_n, self.zeta, "omega_n"), (self.omega_lp, self.zeta_lp, "omega_lp"),
+                           (self.omega_b, 1.0, "omega_b")):
+            if w > MAX_FILTER_RADPS or 2 * z * w > 1e3 * MAX_FILTER_RADPS:
+                raise ValueError(f"{name} = {w!r} rad/s (ζ {z!r}) is beyond any motion filter "
+                                 f"(at most {MAX_FILTER_RADPS:g} rad/s)")
 
 
 class ClassicalState(NamedTuple):

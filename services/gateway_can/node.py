@@ -203,6 +203,11 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
         # the setpoint clock advances by the deadlines elapsed (more than one after skipped ones), so it stays on
         # the publisher's clock; tried: one period per SYNC — the lag of skipped deadlines (~50/s on a loaded
         # 2-CPU machine) outran the slow correction and forced re-seeds, 25–40 mm glitches
+        if drives is not None:
+            # the emulated drives' heartbeats due by now, before the master judges them: after a stall of this loop
+            # (the emulator's only clock) they are sent and read in this cycle, as a real drive's would wait in the
+            # socket's queue — not judged missing first (a stall of 60–100 ms faulted every node at once)
+            drives.tick(now)
         frames, errors = drain(bus)
         m.malformed_rx += errors
         for f in gw.step(now, sps, frames, k - k_prev if k_prev >= 0 else 1, stamps):
@@ -215,7 +220,6 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             for name, stamp in gw.effects:
                 latency.add(name, sent_ns - stamp)
         if drives is not None:
-            drives.tick(now)
             drives.pump()
         sync = m.sync_count
         wall[sync & 255] = time.time_ns()
