@@ -6,7 +6,10 @@ PIP    := $(PY) -m pip
 STAMP_RUN  := $(VENV)/.installed-run
 STAMP_DEV  := $(VENV)/.installed-dev
 
-.PHONY: run test bench lint typecheck pytest clean
+WEB        := services/audio_visual/web
+WEB_STAMP  := $(WEB)/dist/.built
+
+.PHONY: run test bench lint typecheck pytest clean web chromium
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -20,12 +23,26 @@ $(STAMP_DEV): pyproject.toml | $(PY)
 	$(PIP) install --quiet -e ".[dev]"
 	touch $@ $(STAMP_RUN)
 
+## make web: the page of minisim-av (three.js from npm, bundled by esbuild); without npm, one line says what to install
+web: $(WEB_STAMP)
+
+$(WEB_STAMP): $(WEB)/package.json $(WEB)/package-lock.json $(WEB)/index.html $(wildcard $(WEB)/src/*.js)
+	@if command -v npm >/dev/null 2>&1; then \
+		cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build && touch dist/.built; \
+	else echo "make web: node and npm are missing, the web page is not built: apt-get install nodejs npm"; fi
+
+## chromium: Debian's headless Chromium for the page's tests (installed when missing and we are root with apt-get)
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	else echo "chromium is missing (the page's tests need it): apt-get install chromium"; fi; }
+
 ## make run: install into .venv and drive the default scenario end to end (minisim up with its defaults)
-run: $(STAMP_RUN)
+run: $(STAMP_RUN) web
 	$(VENV)/bin/minisim up
 
 ## make test: install with dev extras, then ruff, mypy and pytest
-test: $(STAMP_DEV) lint typecheck pytest
+test: $(STAMP_DEV) web chromium lint typecheck pytest
 
 lint: $(STAMP_DEV)
 	$(VENV)/bin/ruff check .

@@ -19,6 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 
 from benchmarks import (
+    bench_av,
     bench_codec,
     bench_cosim,
     bench_cueing,
@@ -47,6 +48,7 @@ BENCHMARKS: dict[str, Runner] = {
     "haptics": bench_haptics.run,
     "cosim": bench_cosim.run,
     "stack": bench_stack.run,
+    "av": bench_av.run,
 }
 
 

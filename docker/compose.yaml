@@ -81,5 +81,14 @@ services:
     command: ["minisim-drives", "--can-interface", "udp_multicast",
               "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
 
+  # The driver's view, dashboard and sound for any browser of the lab: http://<this host>:8080/?view=center
+  # (left, right for the three projectors). It only watches; a desk that drives needs --driver-input.
+  audio_visual:
+    <<: *service
+    ports:
+      - "8080:8080"
+    command: ["minisim-av", "--page-dir", "/opt/minisim/page", "--http-port", "8080", "--condition", "full",
+              "--connect", "tcp/zenoh:7447", "--listen", "tcp/0.0.0.0:0"]
+
 volumes:
   minisim-data:

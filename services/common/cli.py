@@ -49,6 +49,17 @@ def _cabin(value: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def port_number(value: str) -> int:
+    """argparse type: a TCP port 0..65535 (0: the system picks a free one)."""
+    try:
+        port = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {value!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {port}")
+    return port
+
+
 def positive_float(value: str) -> float:
     """argparse type: a finite number > 0 (rates, timeouts), with a one-line reason otherwise."""
     try:

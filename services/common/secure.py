@@ -86,7 +86,8 @@ IDENTITIES: Mapping[str, Identity] = {
                         f"{_C}/safety/estop", what="CANopen gateway: drives, wheel loop, pedals, e-stop button"),
     "drives": _svc("drives", what="drive emulators"),
     "recorder": _svc("recorder", what="MCAP recorder"),
-    "av": _svc("av", what="audio-visual display server"),
+    # minisim-av (node audio_visual): it watches; a desk's driver/input needs an identity with that put (not this)
+    "av": Identity(nodes=("audio_visual",), what="audio-visual display server"),
     "router": Identity(full=True, what="discovery router (routes everything)"),
     "up": _svc("up", what="minisim up's status session"),
     "operator": Identity(puts=(f"{_C}/safety/estop", f"{_C}/gateway_can/command"), nodes=("operator", "gateway_cli"),

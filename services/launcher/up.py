@@ -33,6 +33,7 @@ import zenoh
 from rich.console import Console
 from rich.live import Live
 
+from services.audio_visual.page import page_built
 from services.common.bus import (
     DEFAULT_ROUTER_ENDPOINT,
     SECURE_ROUTER_ENDPOINT,
@@ -49,6 +50,7 @@ from services.common.cli import (
     bus_options,
     non_negative_float,
     parse,
+    port_number,
     positive_float,
     run_cli,
     stop_on_signals,
@@ -131,6 +133,9 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--no-router", action="store_true",
                    help="do not host a router (one runs elsewhere: give --connect)")
     p.add_argument("--no-live", action="store_true", help="no live table, print events as lines")
+    p.add_argument("--http-port", type=port_number, default=8080, metavar="PORT",
+                   help="port of the web page (minisim-av: the driver's view, dashboard, sound); 0: any free port "
+                        "(8080)")
     add_bus_arguments(p)
     return p
 
@@ -169,6 +174,7 @@ class Supervisor:
         self.alive_changed = threading.Condition()
         self.children: list[Child] = []
         self.missing: list[ServiceSpec] = []
+        self.unbuilt: list[ServiceSpec] = []  # exists, but cannot start here (the web page is not built)
         opts = bus_options(args)
         if opts.secure and opts.identity is None:
             opts = dataclasses.replace(opts, identity="up")     # its own status session (without the router)
@@ -207,6 +213,11 @@ class Supervisor:
                 self.missing.append(spec)
                 continue
             extra: list[str] = []
+            if spec.name == "audio_visual":
+                if not page_built():
+                    self.unbuilt.append(spec)
+                    continue
+                extra += ["--http-port", str(self.args.http_port)]
             if self.args.drives == "in-gateway":
                 if spec.name == "drives":
                     continue            # emulated inside the gateway's process (--emulate-drives)
@@ -505,6 +516,7 @@ class Supervisor:
             "interrupted": interrupted,
             "recording": str(self.recording) if self.recording else None,
             "missing": [s.name for s in self.missing],
+            "not_built": [s.name for s in self.unbuilt],
             "services": [
                 {"name": c.name, "argv": c.argv, "pid": c.proc.pid if c.proc else None, "nice": c.nice,
                  "alive_after_s": c.alive_after_s, "exit_code": c.exit_code, "failure": c.failure,
@@ -572,6 +584,8 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
         if sup.missing:
             missing = ", ".join(f"{s.name} ({s.purpose})" for s in sup.missing)
             sup.say(f"not yet implemented (not started): {missing}")
+        if sup.unbuilt:
+            sup.say("not started: audio_visual — its web page is not built (make web; it needs node and npm)")
         if not sup.children:
             raise UsageError("nothing to start: no selected service exists")
         stop_on_signals(sup.stop)
@@ -595,6 +609,9 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
                 sup.start_children(held)
                 sup.wait_alive(held)
             sup.say(f"all {len(sup.children)} services alive: {', '.join(c.name for c in sup.children)}")
+            if any(c.name == "audio_visual" for c in sup.children):
+                where = f"http://127.0.0.1:{args.http_port}/" if args.http_port else "the port in logs/audio_visual.log"
+                sup.say(f"the driver's view: {where} (?view=left|center|right for three screens)")
             sup.baseline()
             sup.run()
             sup.end_of_drive()

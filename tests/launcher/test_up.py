@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+from services.audio_visual.page import page_built
 from services.common.record import read_messages
 from services.gateway_can.gateway import GatewayOptions
 from services.launcher.registry import SERVICES
@@ -23,7 +24,8 @@ ONLY_EXTRAS = ("--only", "recorder", "--no-record")   # supervise only the --ser
 def up(tmp: Path, *args: str, timeout: float = 120) -> tuple[subprocess.CompletedProcess[str], Path, str]:
     port = free_port()
     out = tmp / "run"
-    cmd = minisim_cmd("up", "--out", str(out), "--router-listen", f"tcp/127.0.0.1:{port}", "--no-live", *args)
+    cmd = minisim_cmd("up", "--out", str(out), "--router-listen", f"tcp/127.0.0.1:{port}", "--no-live",
+                      "--http-port", "0", *args)
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=child_env(), cwd=ROOT)
     return res, out, f"tcp/127.0.0.1:{port}"
 
@@ -32,19 +34,24 @@ def test_a_short_drive_of_the_whole_cabin_works_and_its_verdict_says_why(tmp_pat
     res, out, _ = up(tmp_path, "--duration", "20", "--service", f"probe={PROBE} --name probe", timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "recorder is alive" in res.stdout and "probe is alive" in res.stdout
-    assert "not yet implemented" in res.stdout           # says what is missing, never fakes it
+    missing = {spec.name for spec in SERVICES if not spec.exists()}
+    assert ("not yet implemented" in res.stdout) == bool(missing)  # says what is missing, never fakes it
+    if page_built():   # --http-port 0: any free port, the service's log names it
+        assert "the driver's view: the port in logs/audio_visual.log" in res.stdout
+    else:
+        assert "not started: audio_visual" in res.stdout
     assert "cabin ready: gateway running" in res.stdout  # the driver starts once the platform is homed
     report = json.loads((out / "up.json").read_text())
     assert report["ok"] is True and report["failures"] == [] and report["reasons"] == [], report["reasons"]
     by_name = {s["name"]: s for s in report["services"]}
-    existing = {spec.name for spec in SERVICES if spec.exists()}
+    existing = {spec.name for spec in SERVICES if spec.exists()} - (set() if page_built() else {"audio_visual"})
     # one machine: the emulated drives and the haptic wheel loop run inside the gateway's process (the defaults)
     assert set(by_name) == {"recorder", "probe"} | existing - {"drives", "haptics"}
     assert {"--emulate-drives", "--haptics"} <= set(by_name["gateway_can"]["argv"])
     for name in ("gateway_can", "vehicle"):      # the loops that keep the deadlines, at SCHED_FIFO where allowed
         argv = by_name[name]["argv"]
         assert argv[argv.index("--realtime") + 1] == "50"
-    assert set(report["missing"]) == {spec.name for spec in SERVICES} - existing
+    assert set(report["missing"]) == missing
     assert all(s["exit_code"] == 0 and s["alive_after_s"] is not None for s in by_name.values())
     assert 20.0 <= report["duration_s"] < 200
     # the verdict: the drive chain ran for the drive, every key at its nominal rate, CPU per process
@@ -75,7 +82,8 @@ def test_a_drive_whose_emulator_stalls_for_half_a_second_faults_parks_at_neutral
         tmp_path: Path, procs: list[Proc]) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "run"
-    p = Proc(minisim_cmd("up", "--out", str(out), "--router-listen", ep, "--no-live", "--duration", "15",
+    p = Proc(minisim_cmd("up", "--out", str(out), "--router-listen", ep, "--no-live",
+                         "--http-port", "0", "--duration", "15",
                          "--drives", "process"), text=True)
     procs.append(p)
     drives_pid, ready, seen = None, "", []
@@ -148,7 +156,8 @@ def test_status_lists_the_services_of_a_running_up_and_fails_when_none_answer(tm
                                                                                procs: list[Proc]) -> None:
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    p = Proc(minisim_cmd("up", "--out", str(tmp_path / "run"), "--router-listen", ep, "--no-live", "--duration",
+    p = Proc(minisim_cmd("up", "--out", str(tmp_path / "run"), "--router-listen", ep, "--no-live",
+                         "--http-port", "0", "--duration",
                          "0", "--only", "recorder", "--service", f"probe={PROBE} --name probe"), text=True)
     procs.append(p)
     ready = threading.Event()
@@ -184,7 +193,8 @@ def test_services_do_not_outlive_a_killed_up(tmp_path: Path, procs: list[Proc]) 
     ep = f"tcp/127.0.0.1:{free_port()}"
     pid_file = tmp_path / "probe.pid"
     code = f"import os, time; open('{pid_file}', 'w').write(str(os.getpid())); time.sleep(600)"
-    p = Proc(minisim_cmd("up", "--out", str(tmp_path / "run"), "--router-listen", ep, "--no-live", "--duration",
+    p = Proc(minisim_cmd("up", "--out", str(tmp_path / "run"), "--router-listen", ep, "--no-live",
+                         "--http-port", "0", "--duration",
                          "0", *ONLY_EXTRAS, "--service", f'sleeper={sys.executable} -c "{code}"',
                          "--alive-timeout", "60"), text=True)
     procs.append(p)
@@ -218,7 +228,7 @@ def test_the_secure_stack_drives_end_to_end_and_only_the_operator_commands(tmp_p
     ep = f"tls/127.0.0.1:{free_port()}"
     out = tmp_path / "run"
     p = Proc(minisim_cmd("up", "--out", str(out), "--secure", str(certs), "--router-listen", ep, "--no-live",
-                         "--duration", "15"), text=True)
+                         "--http-port", "0", "--duration", "15"), text=True)
     procs.append(p)
     seen: list[str] = []
     assert p.p.stdout is not None
