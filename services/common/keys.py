@@ -142,6 +142,7 @@ CABIN_TOPIC_TYPES: dict[str, str] = {
 }
 WORLD_KEY_TYPES: dict[str, str] = {
     WORLD_TRAFFIC: "WorldTraffic",
+    WORLD_ROAD: "RoadGeometry",  # a queryable on the bus; the recorder writes its answer once, the replay serves it
 }
 
 

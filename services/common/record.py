@@ -20,6 +20,7 @@ receive time (``log_time``) is the drain's, so a message's latency in the report
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from collections.abc import Iterable, Iterator
@@ -182,12 +183,27 @@ class Recorder:
         self.errors = 0
         self.last_error = ""
         self._stop = threading.Event()
+        self._extra: queue.SimpleQueue[tuple[str, bytes, str]] = queue.SimpleQueue()
         self._sub = session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(max_backlog))
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
+    def add(self, key: str, payload: bytes, encoding: str) -> None:
+        """Write a sample that did not come from the subscription (e.g. a queryable's answer), from any thread: the
+        writer thread writes it with the next drain."""
+        self._extra.put((key, payload, encoding))
+
     def _drain(self) -> None:
         sink = self._sink
+        while not self._extra.empty():
+            key, payload, encoding = self._extra.get()
+            self.received += 1
+            try:
+                if sink.write(key, payload, encoding, time.time_ns()):
+                    self.written += 1
+            except Exception as exc:
+                self.errors += 1
+                self.last_error = f"write failed: {exc}"
         recv = self._sub.try_recv
         while True:
             try:

@@ -93,7 +93,8 @@ IDENTITIES: Mapping[str, Identity] = {
     "operator": Identity(puts=(f"{_C}/safety/estop", f"{_C}/gateway_can/command"), nodes=("operator", "gateway_cli"),
                          what="operator CLI: e-stop, gateway commands"),
     "display": Identity(what="viewer: subscribe and query only"),
-    "replay": Identity(puts=(ALL_KEYS,), nodes=("replay",), what="replays a recording onto the bus (lab tool)"),
+    "replay": Identity(puts=(ALL_KEYS,), nodes=("replay",), queryables=(WORLD_ROAD,),
+                       what="replays a recording onto the bus and serves its road (lab tool)"),
 }
 """Every identity and its rights: the one source of truth for certificates and the ACL. Everybody may subscribe,
 query (:data:`QUERY_KEYS`), declare liveliness subscribers and liveliness queries on ``minisim/**``."""

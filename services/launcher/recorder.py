@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import socket
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import zenoh
 from rich.console import Console
 from rich.table import Table
 
 from services.common import keys
-from services.common.bus import Node
+from services.common.bus import Node, query_one
 from services.common.cli import (
     Parser,
     UsageError,
@@ -25,6 +27,7 @@ from services.common.cli import (
     setup_logging,
     stop_on_signals,
 )
+from services.common.messages import RoadGeometry, encode
 from services.common.record import MCAP_MAGIC, McapSink, Recorder, recover
 
 
@@ -67,6 +70,8 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
                 "started_ns": str(time.time_ns()), "command": " ".join(sys.argv)}
         sink = McapSink(fh, flush_s=args.flush, metadata=meta)
         rec = Recorder(node.session, args.keys, sink)
+        if zenoh.KeyExpr(args.keys).intersects(zenoh.KeyExpr(keys.WORLD_ROAD)):
+            threading.Thread(target=_record_road, args=(node, rec), name="road", daemon=True).start()
         node.status_extra = lambda: {"received": rec.received, "written": rec.written, "backlog": rec.backlog,
                                      "overflow": rec.overflow, "write_errors": rec.errors}
         stop_on_signals(node.stop_event)
@@ -83,6 +88,20 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
         return 0
 
     return run_cli(prog, body)
+
+
+ROAD_RETRY_S = 2.0  # [s] between questions to world/road until the traffic answers
+
+
+def _record_road(node: Node, rec: Recorder) -> None:
+    """The road is a queryable, not a stream: ask it until the traffic answers and write the answer once, so a
+    recording shows its road (minisim replay serves it again)."""
+    while not node.stop_event.is_set():
+        road = query_one(node.session, keys.WORLD_ROAD, RoadGeometry, timeout=1.0)
+        if road is not None:
+            rec.add(keys.WORLD_ROAD, encode(road), "application/json")
+            return
+        node.stop_event.wait(ROAD_RETRY_S)
 
 
 def print_counts(sink: McapSink, out: Path, elapsed: float) -> None:

@@ -54,9 +54,19 @@ def replay_main(argv: Sequence[str] | None = None, prog: str = "minisim replay")
         except Exception as exc:
             raise UsageError(f"invalid key expression {args.keys!r}: {exc}") from None
         records = [r for r in read_messages(src) if selector.intersects(zenoh.KeyExpr(r.topic))]
+        # the road was a queryable's answer: it is served again as one, not published as a stream
+        roads = [r for r in records if r.topic == keys.WORLD_ROAD]
+        records = [r for r in records if r.topic != keys.WORLD_ROAD]
         setup_logging()
         node = Node("replay", bus_options(args))
         stop_on_signals(node.stop_event)
+        if roads:
+            road = roads[-1].data
+
+            def on_road(query: zenoh.Query) -> None:
+                query.reply(keys.WORLD_ROAD, road, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+            node.session.declare_queryable(keys.WORLD_ROAD, on_road)
         pubs: dict[str, zenoh.Publisher] = {}
         sent = 0
         node.status_extra = lambda: {"sent": sent, "total": len(records)}

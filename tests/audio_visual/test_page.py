@@ -14,6 +14,7 @@ import shutil
 import sys
 import threading
 import time
+import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -140,12 +141,27 @@ def stack(procs: list[Proc]) -> Iterator[Stack]:
         th.start()
         av = Proc(argv)
         procs.append(av)
+        url = f"http://127.0.0.1:{http_port}"
+        _serving(url, av)
         try:
-            yield Stack(node, world, f"http://127.0.0.1:{http_port}", av, argv, inputs)
+            yield Stack(node, world, url, av, argv, inputs)
         finally:
             stop.set()
             th.join(5)
             queryable.undeclare()
+
+
+def _serving(url: str, proc: Proc) -> None:
+    """Until minisim-av answers HTTP (it binds its port after its bus session is up); fails if it exits."""
+    deadline = time.monotonic() + WAIT_MS / 1000
+    while True:
+        try:
+            urllib.request.urlopen(url + "/", timeout=1).close()
+            return
+        except OSError:
+            assert proc.p.poll() is None, proc.p.stderr.read().decode() if proc.p.stderr else "exited"
+            assert time.monotonic() < deadline, "minisim-av does not serve the page"
+            time.sleep(0.05)   # polling interval of a readiness check, not a synchronisation
 
 
 def _debug(page: Page) -> dict[str, Any]:

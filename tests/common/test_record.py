@@ -13,8 +13,8 @@ import zenoh
 from mcap.reader import make_reader
 
 from services.common import messages
-from services.common.bus import BusOptions, Node, query_status
-from services.common.keys import CabinKeys
+from services.common.bus import BusOptions, Node, query_one, query_status
+from services.common.keys import WORLD_ROAD, CabinKeys
 from services.common.loop import RateLoop
 from services.common.record import McapSink, read_messages, recover
 from tests.conftest import Proc, free_port, minisim_cmd
@@ -190,3 +190,39 @@ def test_replay_republishes_with_the_original_timing(tmp_path: Path, procs: list
     span_s = (arrivals[-1][1] - arrivals[0][1]) / 1e9
     assert 0.975 / 2 * 0.9 < span_s < 0.975 / 2 + 0.5   # at speed 2: ≈ 0.49 s, never a burst, never 1 s
     assert other == []                                   # --keys filtered the estop channel out
+
+
+def test_the_road_is_recorded_once_and_the_replay_serves_it(tmp_path: Path, procs: list[Proc]) -> None:
+    """world/road is a queryable, not a stream: the recorder asks it and writes the answer once (with its schema);
+    ``minisim replay`` answers it again, so a replayed drive has its road (minisim-av draws it)."""
+    road = messages.RoadGeometry(scenario="test", lanes=[messages.LaneShape(id="e_0", xs=[0.0, 50.0], ys=[0.0, 0.0])])
+    payload = messages.encode(road)
+    rec, out, ep = start_recorder(tmp_path, procs)
+    with Node("traffic", BusOptions(connect=(ep,))) as node:
+        queryable = node.session.declare_queryable(
+            WORLD_ROAD, lambda q: q.reply(WORLD_ROAD, payload, encoding=zenoh.Encoding.APPLICATION_JSON))
+        wait_alive(node, "recorder", rec)
+        vs = node.publisher(node.keys.vehicle_state, messages.VehicleState, block=True)
+        assert vs.wait_for_subscribers(WAIT)
+        for i in range(100):
+            vs.put(messages.VehicleState(t=i * 1e-3, x=float(i)))
+        deadline = time.monotonic() + WAIT
+        while time.monotonic() < deadline:   # the 100 states and the road written (bounded)
+            st = [r for r in query_status(node.session, node.keys.status("recorder"), timeout=2.0)
+                  if isinstance(r, messages.Status)]
+            if st and st[0].extra.get("written") == 101:
+                break
+        queryable.undeclare()
+    rec.p.send_signal(signal.SIGINT)
+    _, stderr = rec.p.communicate(timeout=WAIT)
+    assert rec.p.returncode == 0, stderr.decode()
+    roads = [r for r in read_messages(out) if r.topic == WORLD_ROAD]
+    assert len(roads) == 1 and roads[0].schema_name == "minisim.RoadGeometry"
+    assert messages.decode(roads[0].data, messages.RoadGeometry) == road
+
+    ep2 = f"tcp/127.0.0.1:{free_port()}"
+    with Node("av", BusOptions(listen=(ep2,), connect=())) as node:
+        # nobody subscribes to vehicle/state: the replay waits for one, serving the road meanwhile
+        p = Proc(minisim_cmd("replay", str(out), "--connect", ep2, "--wait-subscribers", "30"))
+        procs.append(p)
+        assert query_one(node.session, WORLD_ROAD, messages.RoadGeometry, WAIT) == road
