@@ -18,7 +18,7 @@ from pathlib import Path
 
 from services.audio_visual.page import DIST_DIR, check_dist
 from services.audio_visual.server import AvServer
-from services.audio_visual.view import Eye, ViewState
+from services.audio_visual.view import FOV_DEG, SIDE_YAW_DEG, Eye, ProjectorView, ViewState, projector_views
 from services.common.bus import Node, Subscription, query_one
 from services.common.cli import Parser, UsageError, add_bus_arguments, port_number, positive_float, run_service
 from services.common.keys import WORLD_ROAD, WORLD_TRAFFIC
@@ -36,6 +36,10 @@ def parser(prog: str = "minisim-av") -> Parser:
                    help="port of the page (default 8080; 0: any free port)")
     p.add_argument("--push-hz", type=positive_float, default=60.0, metavar="HZ",
                    help="states pushed per second to each browser, at most (default 60: the display's rate)")
+    p.add_argument("--side-yaw-deg", type=float, default=SIDE_YAW_DEG, metavar="DEG",
+                   help=f"how far the left and right screens look to the side ({SIDE_YAW_DEG:g}°)")
+    p.add_argument("--fov-deg", type=float, default=FOV_DEG, metavar="DEG",
+                   help=f"vertical field of view of every screen ({FOV_DEG:g}°)")
     p.add_argument("--condition", default="",
                    help="the condition shown on the dashboard (the cueing's and the seat's --condition)")
     p.add_argument("--page-dir", default=str(DIST_DIR), metavar="DIR",
@@ -79,9 +83,9 @@ class _Bus:
             self.road_wake.clear()
 
 
-async def _serve(args: argparse.Namespace, node: Node) -> int:
+async def _serve(args: argparse.Namespace, node: Node, views: dict[str, ProjectorView]) -> int:
     view = ViewState(cabin=node.opts.cabin, condition=args.condition, driver_input=args.driver_input,
-                     eye=Eye.of_vehicle(load_vehicle_params().body.head))
+                     eye=Eye.of_vehicle(load_vehicle_params().body.head), views=views)
     bus = _Bus(node, view)
     pub = node.publisher(node.keys.driver_input, DriverInput) if args.driver_input else None
     server = AvServer(view, dist=Path(args.page_dir), push_hz=args.push_hz,
@@ -111,8 +115,12 @@ async def _serve(args: argparse.Namespace, node: Node) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
+        try:
+            views = projector_views(args.side_yaw_deg, args.fov_deg)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
         check_dist(Path(args.page_dir))
-        return asyncio.run(_serve(args, node))
+        return asyncio.run(_serve(args, node, views))
 
     return run_service("minisim-av", "audio_visual", parser(), argv, body)
 

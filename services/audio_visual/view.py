@@ -38,12 +38,22 @@ class ProjectorView:
     fov_deg: float
 
 
-# The paper's three screens; the side screens look 50° to each side (the centre screen's horizontal field at 16:9)
-DEFAULT_VIEWS: dict[str, ProjectorView] = {
-    "left": ProjectorView(50.0, 50.0),
-    "center": ProjectorView(0.0, 50.0),
-    "right": ProjectorView(-50.0, 50.0),
-}
+SIDE_YAW_DEG = 50.0  # the side screens look 50° to each side ...
+FOV_DEG = 50.0  # ... with a 50° vertical field of view each (about 80° across at 16:9: the screens about meet)
+
+
+def projector_views(side_yaw_deg: float = SIDE_YAW_DEG, fov_deg: float = FOV_DEG) -> dict[str, ProjectorView]:
+    """The three-projector set-up (the paper's three screens): centre ahead, left and right turned by
+    ``side_yaw_deg``, every one ``fov_deg`` high."""
+    if not (math.isfinite(side_yaw_deg) and 0 <= side_yaw_deg <= 180):
+        raise ValueError(f"the side screens' yaw must be 0..180°, got {side_yaw_deg!r}")
+    if not (math.isfinite(fov_deg) and 1 <= fov_deg <= 170):
+        raise ValueError(f"the field of view must be 1..170°, got {fov_deg!r}")
+    return {"left": ProjectorView(side_yaw_deg, fov_deg), "center": ProjectorView(0.0, fov_deg),
+            "right": ProjectorView(-side_yaw_deg, fov_deg)}
+
+
+DEFAULT_VIEWS = projector_views()
 
 
 @dataclass(frozen=True, slots=True)

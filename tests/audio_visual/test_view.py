@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from services.audio_visual.view import InputError, ViewState, driver_input, state_frame
+from services.audio_visual.view import InputError, ViewState, driver_input, projector_views, state_frame
 from services.common.messages import (
     DriverInput,
     EgoHeadway,
@@ -57,6 +57,17 @@ def test_frames_are_encoded_once_per_new_sample_and_only_when_there_is_something
     hello = json.loads(view.hello())
     assert hello["type"] == "hello" and set(hello["views"]) == {"left", "center", "right"}
     assert hello["views"]["left"]["yaw_deg"] > 0 > hello["views"]["right"]["yaw_deg"]
+
+
+def test_the_three_screens_turn_by_the_side_yaw_and_share_the_field_of_view() -> None:
+    v = projector_views(60.0, 40.0)
+    assert [(k, x.yaw_deg, x.fov_deg) for k, x in v.items()] == [("left", 60.0, 40.0), ("center", 0.0, 40.0),
+                                                                  ("right", -60.0, 40.0)]
+    hello = json.loads(ViewState(views=v).hello())
+    assert hello["views"]["right"] == {"yaw_deg": -60.0, "fov_deg": 40.0}
+    for bad in ((math.nan, 50.0), (200.0, 50.0), (50.0, 0.0), (50.0, 180.0)):
+        with pytest.raises(ValueError):
+            projector_views(*bad)
 
 
 def test_a_desk_input_becomes_a_driver_input_from_the_browser() -> None:
