@@ -26,6 +26,7 @@ from services.common.messages import DriverInput, RoadGeometry, VehicleState, Wo
 from services.vehicle.model import load_vehicle_params
 
 ROAD_RETRY_S = 2.0  # [s] between questions to world/road until the traffic answers
+ROAD_REFRESH_S = 10.0  # [s] between questions once it did (one small query)
 
 
 def parser(prog: str = "minisim-av") -> Parser:
@@ -73,13 +74,15 @@ class _Bus:
                 self.subs = []
 
     def ask_road(self) -> None:
-        """Until the traffic answered once: ask world/road now and then (and as soon as a browser connects)."""
+        """Ask world/road until the traffic answers (at once when a browser connects), then now and then: a
+        traffic restarted with another scenario gives the browsers its road."""
+        last: RoadGeometry | None = None
         while not self.node.stop_event.is_set():
             road = query_one(self.node.session, WORLD_ROAD, RoadGeometry, timeout=1.0)
-            if road is not None:
+            if road is not None and road != last:
                 self.view.on_road(road)
-                return
-            self.road_wake.wait(ROAD_RETRY_S)
+                last = road
+            self.road_wake.wait(ROAD_RETRY_S if last is None else ROAD_REFRESH_S)
             self.road_wake.clear()
 
 
