@@ -63,16 +63,25 @@ def _torque_value(m: HapticsTorque | None) -> tuple[float, float | None, float]:
     return (m.t, m.torque, 0.0) if m is not None else (0.0, None, 0.0)
 
 
+MAX_EFFECT_LATENCY_NS = 60_000_000_000  # a driver → CAN latency outside 0..60 s is a bad stamp, not a latency
+
+
 class EffectLatency:
     """Driver → CAN latency per axis: from a ``driver/input``'s publish stamp to the SYNC cycle whose target first
-    carries its effect (``Gateway.effects``), in the last 4096 samples of each axis."""
+    carries its effect (``Gateway.effects``), in the last 4096 samples of each axis. The stamps come from the bus:
+    one outside 0..MAX_EFFECT_LATENCY_NS (another machine's clock, a forged message) is counted, not recorded (a
+    fuzzed stamp of 2⁷⁰ ns once overflowed the buffer and stopped the gateway)."""
 
     def __init__(self, size: int = 4096) -> None:
         self.size = size
         self.ns: dict[str, np.ndarray] = {}
         self.n: dict[str, int] = {}
+        self.implausible = 0
 
     def add(self, axis: str, ns: int) -> None:
+        if not 0 <= ns <= MAX_EFFECT_LATENCY_NS:
+            self.implausible += 1
+            return
         buf = self.ns.get(axis)
         if buf is None:
             buf = self.ns[axis] = np.zeros(self.size, dtype=np.int64)
@@ -89,6 +98,7 @@ class EffectLatency:
             out[f"driver_to_can_{axis}_ms_p99"] = round(float(np.percentile(ms, 99)), 3)
             out[f"driver_to_can_{axis}_ms_max"] = round(float(ms.max()), 3)
             out[f"driver_to_can_{axis}_samples"] = self.n[axis]
+        out["driver_to_can_implausible_stamps"] = self.implausible
         return out
 
 

@@ -26,6 +26,7 @@ from services.common.bus import BusOptions, Node, query_one
 from services.common.loop import RateLoop
 from services.common.messages import DriverInput, DrivesState, EStop, GatewayCommand, PlatformSetpoint, Status
 from services.drives import objects as ob
+from services.gateway_can.node import MAX_EFFECT_LATENCY_NS, EffectLatency
 from tests.conftest import ROOT, Proc, child_env, free_port
 
 WAIT = 40.0
@@ -254,3 +255,14 @@ def test_estop_cli_believes_only_the_gateways_echo_of_its_own_request() -> None:
             th.join()
     assert res.returncode == 1 and "no acknowledgement of the e-stop" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_bad_input_stamp_is_counted_not_recorded_as_a_latency() -> None:
+    """The driver → CAN latency takes its stamps from the bus: a forged or skewed one (a fuzzed 2⁷⁰ ns once stopped
+    the gateway with an OverflowError) is counted and left out of the figures."""
+    lat = EffectLatency(size=8)
+    for ns in (2_000_000, 2**70, -5, 4_000_000, MAX_EFFECT_LATENCY_NS + 1):
+        lat.add("rail", ns)
+    f = lat.figures()
+    assert f["driver_to_can_rail_samples"] == 2 and f["driver_to_can_implausible_stamps"] == 3
+    assert f["driver_to_can_rail_ms_max"] == 4.0 and f["driver_to_can_rail_ms_p50"] == 3.0
