@@ -44,6 +44,7 @@ from services.common.messages import (
 from services.common.record import McapSink
 from services.cosim.drive_chain import DriveChain
 from services.cueing.base import cabin_limits, condition
+from services.cueing.cabin import seat_model
 from services.cueing.runner import CueingRunner
 from services.driver import models as driver_models
 from services.driver.runner import DriverRunner, lane_of, read_replay
@@ -170,7 +171,7 @@ class Cabin:
             # the seat renders the cueing's tilt where the condition moves it (issue 14)
             tilt = cond.seat if cond is not None else True
             self.cueing = CueingRunner(o.algorithm, limits, 1.0 / cue_hz, tilt=tilt,
-                                       seat=seat_cueing.params_for("seat", o.condition, 1.0 / cue_hz) if tilt else None)
+                                       seat=seat_model(o.condition, "seat", 1.0 / cue_hz, tilt))
             self.seat = SeatRunner(seat_cueing.params_for("seat", o.condition, 1.0 / o.seat_hz),
                                    o.condition or "full")
             self.wheel = WheelLoop(HapticsRunner(hp), o.gateway.sync_hz)   # in the SYNC loop, as live

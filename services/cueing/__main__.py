@@ -11,9 +11,8 @@ from services.common.bus import Node
 from services.common.cli import Parser, add_bus_arguments, add_realtime_argument, rate_hz, run_service
 from services.cueing import algorithms
 from services.cueing.base import cabin_limits, condition
+from services.cueing.cabin import seat_model
 from services.cueing.node import CueingRunner, run_node
-from services.seat import cueing as seat_cueing
-from services.seat.cueing import SeatCueingParams
 
 
 def parser(prog: str = "minisim-cueing") -> Parser:
@@ -38,11 +37,6 @@ def parser(prog: str = "minisim-cueing") -> Parser:
 def tilt_default(condition_name: str | None, flag: bool | None) -> bool:
     """``--tilt``/``--no-tilt`` if given, else on where the condition moves the seat (it renders the tilt)."""
     return condition(condition_name or "full").seat if flag is None else bool(flag)
-
-
-def seat_model(condition_name: str | None, part: str, dt: float, tilt: bool) -> SeatCueingParams | None:
-    """The seat that renders the tilt (for the algorithms that model it: mpc); None without tilt."""
-    return seat_cueing.params_for(part, condition_name, dt) if tilt else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

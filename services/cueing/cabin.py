@@ -38,6 +38,12 @@ class ConditionRun:
         return float(self.summary["onset_rms_perceived_error_mps2"]) / e0 if e0 > 0 else 0.0
 
 
+def seat_model(cond: str | None, part: str, dt: float, tilt: bool) -> seat_cueing.SeatCueingParams | None:
+    """The seat that renders the tilt in ``cond`` (None: full), for the algorithms that model it (mpc); None
+    without tilt."""
+    return seat_cueing.params_for(part, cond, dt) if tilt else None
+
+
 def render_seat(ax: FloatArray, cues: FloatArray, cond: str | None, part: str, dt: float, *,
                 pitch_rate_vehicle: FloatArray | None = None
                 ) -> tuple[seat_cueing.SeatCueingParams, FloatArray, evaluate.Evaluation]:
@@ -56,7 +62,7 @@ def run_condition(name: str, cond: str, ax: FloatArray, dt: float, *, part: str 
     the tilt (``seat`` or ``back``)."""
     c = condition(cond)
     alg = algorithms.get(name)
-    sp = seat_cueing.params_for(part, cond, dt) if c.seat else None  # the seat, for the algorithms that model it
+    sp = seat_model(cond, part, dt, c.seat)
     p = params if params is not None else algorithms.make_params(alg, limits=c.limits, dt=dt, tilt=c.seat, seat=sp)
     cues, state = alg.run(ax, p)
     seat: FloatArray | None = None

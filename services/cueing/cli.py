@@ -43,11 +43,11 @@ def _run_one(alg_name: str, trace: Trace, *, tilt: bool, limits: MotionLimits, p
              preview: bool = False, cond: str | None = None, part: str = "seat"
              ) -> tuple[FloatArray, dict[str, Any], Any]:
     from services.cueing import evaluate
-    from services.seat import cueing as seat_cueing
+    from services.cueing.cabin import seat_model
 
     alg = algorithms.get(alg_name)
     # with tilt the seat renders it: an algorithm that models the seat (mpc) plans its whole motion
-    seat = seat_cueing.params_for(part, cond, trace.dt) if tilt else None
+    seat = seat_model(cond, part, trace.dt, tilt)
     p = algorithms.make_params(alg, limits=limits, dt=trace.dt, tilt=tilt, params_file=params_file, seat=seat)
     cues, state = alg.run(trace.ax, p, None, preview=preview)
     ev = evaluate.evaluate(trace.ax, cues, trace.dt, pitch_rate_vehicle=trace.pitch_rate)

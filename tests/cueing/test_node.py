@@ -9,8 +9,9 @@ import pytest
 from services.common.bus import BusOptions, Node
 from services.common.loop import RateLoop
 from services.common.messages import PlatformSetpoint, VehicleState
-from services.cueing.__main__ import seat_model, tilt_default
+from services.cueing.__main__ import tilt_default
 from services.cueing.base import MotionLimits, condition
+from services.cueing.cabin import seat_model
 from services.cueing.node import CueingRunner
 from tests.conftest import Proc, collect, free_port
 
