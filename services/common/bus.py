@@ -450,6 +450,50 @@ class Mailbox(Subscription, Generic[M]):
 # --- the node --------------------------------------------------------------------------------------
 
 
+LOG_RATE = 20.0
+"""[records/s] a node publishes of its log on average (bursts of ``LOG_BURST``); beyond that they are counted and
+dropped, so a storm of warnings cannot load the bus (the service's own stderr still has them all)."""
+LOG_BURST = 100
+
+
+class _BusLogHandler(logging.Handler):
+    """Publishes the process's log records (INFO and above) on the node's ``<service>/log`` key."""
+
+    def __init__(self, node: Node) -> None:
+        super().__init__(logging.INFO)
+        self._node = node
+        self.key = node.keys.log(node.service)
+        self._pub = node.publisher(self.key, messages.LogRecord, express=False)
+        self._inside = threading.local()
+        self._tokens = float(LOG_BURST)
+        self._last = time.monotonic()
+        self.dropped = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if getattr(self._inside, "on", False) or record.name.startswith("zenoh"):
+            return                          # a record logged while publishing one (or by Zenoh itself)
+        now = time.monotonic()
+        self._tokens = min(float(LOG_BURST), self._tokens + (now - self._last) * LOG_RATE)
+        self._last = now
+        if self._tokens < 1.0:
+            self.dropped += 1
+            return
+        self._tokens -= 1.0
+        self._inside.on = True
+        try:
+            text = record.getMessage()
+            if record.exc_info and record.exc_info[1] is not None:
+                text += f" ({type(record.exc_info[1]).__name__}: {record.exc_info[1]})"
+            self._pub.put(messages.LogRecord(
+                t=now - self._node._t0, service=self._node.service, level=record.levelno,
+                name=record.name[:256], message=text[:4096], file=record.pathname[-256:], line=max(record.lineno, 0)))
+        except Exception:
+            self.dropped += 1               # never let logging break the service
+        finally:
+            self._inside.on = False
+
+
+
 class Node:
     """One service on the bus: session, typed endpoints, liveliness token and status queryable."""
 
@@ -483,6 +527,8 @@ class Node:
         self.source = f"{self.service}/{self.session.zid()}"
         """What this node's publishers attach to every sample (see :class:`SourceLock`)."""
         self._queryable = self.session.declare_queryable(self._status_key, self._on_status)
+        self._log_handler = _BusLogHandler(self)
+        logging.getLogger().addHandler(self._log_handler)
 
     # endpoints
 
@@ -577,7 +623,7 @@ class Node:
             pid=os.getpid(),
             host=socket.gethostname(),
             uptime_s=time.monotonic() - self._t0,
-            keys=[c.stats() for c in self._counters],
+            keys=[c.stats() for c in sorted(self._counters, key=lambda c: c.key == self._log_handler.key)],
             loop=loop_stats,
             last_error=last,
             extra=extra,
@@ -596,6 +642,7 @@ class Node:
             return
         self._closed = True
         self.stop_event.set()
+        logging.getLogger().removeHandler(self._log_handler)
         for ent in [self._token, self._queryable, *reversed(self._entities)]:
             if ent is None:
                 continue

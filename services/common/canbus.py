@@ -18,8 +18,12 @@ from __future__ import annotations
 
 import argparse
 import collections
+import logging
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import can
@@ -196,3 +200,214 @@ def frame_bits(dlc: int, extended: bool = False) -> int:
     g = 54 if extended else 34
     b = _BITS[dlc, extended] = 8 * dlc + g + 13 + (g + 8 * dlc - 1) // 4
     return b
+
+
+# --- CAN trace: every frame of one bus in a python-can log file --------------------------------------------------
+
+CAN_LOG_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
+"""The ``can.Logger`` formats a trace may be written in: those ``can.LogReader`` reads back with no extra package
+(.mf4 needs asammdf, .txt is write-only, .db runs a thread of its own). .csv has no direction column."""
+
+
+def check_log_path(path: str | Path) -> Path:
+    """``path`` as a CAN trace to write (overwritten if it exists): a suffix of :data:`CAN_LOG_SUFFIXES` (any
+    case), in an existing folder, not a folder itself; ValueError with a one-line reason. Opens nothing."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{path}: is a folder, expected a file name such as can.blf")
+    if p.suffix.lower() not in CAN_LOG_SUFFIXES:
+        what = f"unsupported suffix {p.suffix!r}" if p.suffix else "no suffix"
+        raise ValueError(f"{path}: {what}, expected one of {', '.join(CAN_LOG_SUFFIXES)}")
+    parent = p.parent
+    if not parent.is_dir():
+        raise ValueError(f"{path}: folder {parent} {'is not a folder' if parent.exists() else 'does not exist'}")
+    return p
+
+
+class CanTrace:
+    """The frames handed to :meth:`sent` and :meth:`received`, written to ``path`` by ``can.Logger`` (the format
+    by the suffix, :func:`check_log_path`) in a thread of its own.
+
+    The callers (the 1 kHz loop, canopen's SDO worker) only append to a queue: formatting, BLF's compression of a
+    128 KiB container every ~2700 frames (3.5 ms measured) and the writes happen in the writer thread, which wakes
+    every ``period`` s and pauses every :attr:`BATCH` frames. Received frames keep their timestamp (the
+    interface's; ``clock()`` when it has none, as LockstepBus frames) and is_rx=True; sent ones get ``clock()`` at
+    the send and is_rx=False. The file is complete and readable by ``can.LogReader`` once :meth:`stop` returned.
+    A write error (disk full) is logged once as a warning and counted in :attr:`errors`; logging then stops, the
+    callers go on. More than ``max_pending`` frames waiting (a stalled disk) are dropped and counted."""
+
+    BATCH = 16
+    PAUSE_S = 1e-4
+    """The writer sleeps this long after every BATCH frames (~80 µs of its Python): a loop thread waking meanwhile
+    gets the GIL at once, not after the switch interval. Still ~60k frames/s, 6× a 1 Mbit/s bus at 1 kHz SYNC."""
+
+    def __init__(self, path: str | Path, *, clock: Callable[[], float] = time.time, channel: str | None = None,
+                 max_pending: int = 100_000, period: float = 0.1, log: logging.Logger | None = None) -> None:
+        """``channel``: the channel name written in a .log file (python-can's default 'vcan0' otherwise; the other
+        formats number the one channel 1). Opens the file: OSError if it cannot."""
+        self.path = check_log_path(path)
+        self.clock = clock
+        self.max_pending = max_pending
+        self.period = period
+        self.log = log or logging.getLogger("minisim.can_log")
+        kwargs: dict[str, Any] = {}
+        if channel and self.path.suffix.lower() == ".log":
+            kwargs["channel"] = "".join(channel.split())   # the .log reader splits its lines on whitespace
+        self.writer: can.Listener = can.Logger(self.path, **kwargs)   # a MessageWriter: on_message_received, stop
+        self.frames = 0
+        """Frames handed to the writer."""
+        self.errors = 0
+        self.dropped = 0
+        """Frames queued but not written: the queue was full, or they waited when a write failed (frames offered
+        after the failure are not logged, nor counted)."""
+        self._pending: collections.deque[tuple[float, bool, can.Message]] = collections.deque()
+        self._open = True
+        self._count_lock = threading.Lock()        # the rare counter updates from several threads
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="can-log", daemon=True)
+        self._thread.start()
+
+    def sent(self, msg: can.Message) -> None:
+        """Log ``msg`` as sent now (any thread; never raises). ``msg`` must not be modified afterwards (none of
+        minisim's senders does: see LockstepBus); the copy with its direction and time is made in the writer."""
+        if self._open:
+            if len(self._pending) < self.max_pending:
+                self._pending.append((self.clock(), False, msg))
+            else:
+                self._drop(1)
+
+    def received(self, msg: can.Message) -> None:
+        """Log ``msg`` as received, at its own timestamp (any thread; never raises)."""
+        if self._open:
+            if len(self._pending) < self.max_pending:
+                self._pending.append((msg.timestamp or self.clock(), True, msg))
+            else:
+                self._drop(1)
+
+    def figures(self) -> dict[str, int]:
+        """``can_log_frames``, ``can_log_errors``, ``can_log_dropped`` (for a status's extra)."""
+        return {"can_log_frames": self.frames, "can_log_errors": self.errors, "can_log_dropped": self.dropped}
+
+    def stop(self) -> None:
+        """Write what is queued and close the file (``writer.stop()``); idempotent, never raises."""
+        if self._stopping.is_set():
+            return
+        self._stopping.set()
+        self._thread.join()
+        self._write_pending(pause=False)
+        if self._open:
+            self._open = False
+            try:
+                self.writer.stop()
+            except Exception as exc:    # the file's last buffer or BLF's header could not be written
+                self._fail(exc)
+
+    def _drop(self, n: int) -> None:
+        with self._count_lock:
+            self.dropped += n
+
+    def _run(self) -> None:
+        while not self._stopping.wait(self.period):
+            self._write_pending()
+
+    def _write_pending(self, pause: bool = True) -> None:
+        """Write every queued frame (the writer thread, then :meth:`stop` once it has ended)."""
+        q = self._pending
+        write = self.writer.on_message_received
+        n = 0
+        try:
+            while q and self._open:
+                t, rx, m = q.popleft()
+                write(can.Message(timestamp=t, arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
+                                  is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame, dlc=m.dlc,
+                                  data=m.data, is_fd=m.is_fd, is_rx=rx, bitrate_switch=m.bitrate_switch,
+                                  error_state_indicator=m.error_state_indicator, check=False))
+                n += 1
+                if pause and n % self.BATCH == 0:
+                    time.sleep(self.PAUSE_S)    # hand the GIL over (see PAUSE_S); not in stop's final drain
+        except Exception as exc:        # disk full, file gone: the gateway goes on without its trace
+            self.frames += n
+            n = 0
+            self._drop(1)               # the frame being written
+            self._fail(exc)
+        finally:
+            self.frames += n
+
+    def _fail(self, exc: Exception) -> None:
+        self._open = False
+        lost = len(self._pending)
+        self._pending.clear()
+        self._drop(lost)
+        self.errors += 1
+        self.log.warning("CAN log %s: write failed (%s): trace stopped after %d frames", self.path, exc,
+                         self.frames)
+        try:
+            self.writer.stop()          # close the file; its end may be missing
+        except Exception:
+            pass
+
+
+ECHO_WINDOW = 32
+"""Frames sent whose echo may be looked for ahead of the oldest one (those before a match were lost)."""
+
+
+class TracedBus(can.BusABC):
+    """``bus`` with every frame sent and received through it logged to ``trace`` (a python-can backend wrapping
+    another): the one place the gateway's frames pass — its loop's sends and drains and canopen's SDO/NMT sends.
+
+    Owns both: :meth:`shutdown` stops the trace (the file complete) and shuts ``bus`` down. A send and its entry
+    in the trace are one step under a lock a receive's entry also takes, so an answer is never logged before the
+    request it answers (canopen's SDO worker sends while the loop receives). ``echoes``: ``bus`` hands our own
+    frames back (udp_multicast loops every datagram back to its socket); a received frame equal to one sent and
+    not yet seen back is that echo, passed on to the caller but not logged as received."""
+
+    def __init__(self, bus: can.BusABC, trace: CanTrace, *, echoes: bool = False) -> None:
+        self.bus = bus
+        self.trace = trace
+        self.channel_info = f"{bus.channel_info}, traced to {trace.path}"
+        self._lock = threading.Lock()
+        self._echoes: collections.deque[tuple[int, bytes]] | None = (
+            collections.deque(maxlen=8 * ECHO_WINDOW) if echoes else None)
+        super().__init__(channel="traced")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        with self._lock:
+            echoes = self._echoes
+            if echoes is not None:
+                echoes.append((msg.arbitration_id, bytes(msg.data)))   # before the send: its echo may come at once
+            try:
+                self.bus.send(msg, timeout)
+            except BaseException:
+                if echoes:
+                    echoes.pop()
+                raise
+            self.trace.sent(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self.bus.recv(timeout)
+        if msg is not None:
+            with self._lock:
+                if not (self._echoes and self._is_echo(msg)):
+                    self.trace.received(msg)
+        return msg, False
+
+    def _is_echo(self, msg: can.Message) -> bool:
+        """``msg`` is the echo of a frame sent (consumed with the older ones, whose echoes were lost)."""
+        echoes = self._echoes
+        assert echoes is not None
+        key = (msg.arbitration_id, bytes(msg.data))
+        for i in range(min(len(echoes), ECHO_WINDOW)):
+            if echoes[i] == key:
+                for _ in range(i + 1):
+                    echoes.popleft()
+                return True
+        return False
+
+    def fileno(self) -> int:
+        return self.bus.fileno()
+
+    def shutdown(self) -> None:
+        """Stop the trace, then shut the wrapped bus down (both idempotent)."""
+        self.trace.stop()
+        self.bus.shutdown()
+        super().shutdown()

@@ -5,7 +5,8 @@ Layout (DESIGN.md):
 * ``minisim/<cabin>/<service>/<topic>`` — data local to one cabin;
 * ``minisim/world/<topic>`` — shared by every cabin of one SUMO world;
 * ``minisim/<cabin>/alive/<service>`` — liveliness token of a running service;
-* ``minisim/<cabin>/<service>/status`` — queryable answering with a :class:`~services.common.messages.Status`.
+* ``minisim/<cabin>/<service>/status`` — queryable answering with a :class:`~services.common.messages.Status`;
+* ``minisim/<cabin>/<service>/log`` — the service's log records (INFO and above), recorded with the data.
 
 The cabin id defaults to ``cab0``. Cabin and service ids are single key chunks: letters, digits, ``_`` and
 ``-`` only, so they can never inject wildcards or extra chunks.
@@ -100,6 +101,9 @@ class CabinKeys:
     def all_status(self) -> str:
         return f"{self.prefix}/*/status"
 
+    def log(self, service: str) -> str:
+        return f"{self.prefix}/{check_chunk(service, 'service name')}/log"
+
     def alive(self, service: str) -> str:
         return f"{self.prefix}/alive/{check_chunk(service, 'service name')}"
 
@@ -152,6 +156,9 @@ def message_type_name(key: str) -> str | None:
         return WORLD_KEY_TYPES[key]
     parts = key.split("/", 2)
     if len(parts) == 3 and parts[0] == ROOT and parts[1] != WORLD:
+        svc, _, topic = parts[2].partition("/")
+        if topic == "log" and _CHUNK.match(svc):     # every node's log records (CabinKeys.log)
+            return "LogRecord"
         return CABIN_TOPIC_TYPES.get(parts[2])
     return None
 

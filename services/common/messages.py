@@ -403,8 +403,10 @@ class TrafficVehicle(Part, kw_only=True):
     """Brake lights on."""
 
 
-class EgoHeadway(Part, kw_only=True):
-    """Car-following quantities of one cabin's ego vehicle."""
+class EgoHeadway(Part, kw_only=True, omit_defaults=True):
+    """Car-following quantities of one cabin's ego vehicle. An undefined quantity (no leader, not closing) is left
+    out of the JSON (``omit_defaults``) rather than written ``null``: viewers' schema parsers take one type a
+    field."""
 
     cabin: str
     """Cabin whose ego this is."""
@@ -505,8 +507,9 @@ class LoopStats(Part, kw_only=True):
     """99th percentile of wake-up time after the deadline [µs]."""
 
 
-class Status(Message, kw_only=True):
-    """Answer of a service's status queryable (``minisim/<cabin>/<service>/status``)."""
+class Status(Message, kw_only=True, omit_defaults=True):
+    """Answer of a service's status queryable (``minisim/<cabin>/<service>/status``); a node without a loop leaves
+    ``loop`` out (``omit_defaults``), as viewers' schema parsers take one type per field."""
 
     service: str
     """Service name, as in its liveliness token."""
@@ -528,6 +531,25 @@ class Status(Message, kw_only=True):
     """Service-specific figures (e.g. the cueing node's running RMS perceived error)."""
 
 
+class LogRecord(Message, kw_only=True):
+    """A log record of a service (``minisim/<cabin>/<service>/log``), INFO and above: what the recorder keeps with
+    the data (and writes as ``foxglove.Log``) instead of a text file on the machine that ran the service.
+    ``t`` is the seconds since the node started (a log record has no simulation time)."""
+
+    service: Text = ""
+    """Service name of the node that logged it."""
+    level: Annotated[int, msgspec.Meta(ge=0, le=100)] = 20
+    """Python logging level: 10 DEBUG, 20 INFO, 30 WARNING, 40 ERROR, 50 CRITICAL."""
+    name: Text = ""
+    """Logger name (e.g. 'minisim.gateway_can')."""
+    message: Annotated[str, msgspec.Meta(max_length=4096)] = ""
+    """The formatted message (with a traceback's last line when there was one)."""
+    file: Text = ""
+    """Source file that logged it."""
+    line: Annotated[int, msgspec.Meta(ge=0)] = 0
+    """Line in that file."""
+
+
 # --- registry and codec ----------------------------------------------------------------------------
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
@@ -544,6 +566,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         WorldTraffic,
         RoadGeometry,
         Status,
+        LogRecord,
     )
 }
 """Every top-level message type by name (the recorder's schema names are ``minisim.<name>``)."""
@@ -641,11 +664,38 @@ def json_schema(cls: type[msgspec.Struct]) -> dict[str, Any]:
             for field, doc in _doc_fields(sub_cls):
                 if field in props:
                     props[field]["description"] = " ".join(doc.split())
-    out = _inline_refs(schema, defs)
+    out = _viewer_dialect(_inline_refs(schema, defs))
     out.pop("$defs", None)
     out["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     assert isinstance(out, dict)
     return out
+
+
+def _viewer_dialect(node: Any) -> Any:
+    """The subset of JSON Schema that Foxglove's and Lichtblick's message-definition parsers take: one ``type`` per
+    field. ``X | None`` (msgspec: ``anyOf [X, null]``) becomes X, the field being optional (not ``required``, left out
+    of the JSON when None, see ``omit_defaults``); an ``enum`` gets the ``type`` of its values. Both stay exact
+    JSON Schema for the data we write."""
+    if isinstance(node, list):
+        return [_viewer_dialect(v) for v in node]
+    if not isinstance(node, dict):
+        return node
+    node = {k: _viewer_dialect(v) for k, v in node.items()}
+    alts = node.get("anyOf")
+    if isinstance(alts, list) and {"type": "null"} in alts and len(alts) == 2:
+        (inner,) = [a for a in alts if a != {"type": "null"}]
+        node.pop("anyOf")
+        if node.get("default", 0) is None:
+            node.pop("default")
+        node = {**inner, **node}
+        node["description"] = (node.get("description", "") + " Absent when undefined.").strip()
+    enum = node.get("enum")
+    if isinstance(enum, list) and "type" not in node and enum:
+        if all(isinstance(v, str) for v in enum):
+            node["type"] = "string"
+        elif all(isinstance(v, int) and not isinstance(v, bool) for v in enum):
+            node["type"] = "integer"
+    return node
 
 
 def _find_struct(root: type, name: str) -> type | None:

@@ -23,7 +23,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -35,7 +35,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from services.common import messages
+from services.common import foxglove, messages
 from services.common.keys import message_type_name
 
 log = logging.getLogger("minisim.record")
@@ -65,7 +65,7 @@ class McapSink:
     """Write bus samples into an MCAP file (not thread-safe: one writer thread calls it)."""
 
     def __init__(self, out: str | Path | IO[bytes], *, flush_s: float = 0.25, chunk_size: int = 256 * 1024,
-                 metadata: dict[str, str] | None = None) -> None:
+                 metadata: dict[str, str] | None = None, derive: bool = False) -> None:
         self._own = not hasattr(out, "write")
         self._fh: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type, assignment]  # noqa: SIM115
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=_compression())
@@ -80,6 +80,8 @@ class McapSink:
         self._last_flush = time.monotonic()
         self._dirty = False
         self.finished = False
+        self.derive = foxglove.Derive() if derive else None
+        """With ``derive``: Foxglove's 3D and log channels written beside the data (services.common.foxglove)."""
 
     def _channel(self, key: str, encoding: str) -> int:
         cid = self._channels.get(key)
@@ -123,13 +125,45 @@ class McapSink:
                 return False
             if stamp.stamp_ns > 0:
                 publish_ns = stamp.stamp_ns
+        self._add(key, cid, payload, recv_ns, publish_ns)
+        if self.derive is not None:
+            for d in self.derive.feed(key, payload, recv_ns):
+                self._add(d.topic, self._derived_channel(d.topic, d.schema), foxglove.encode(d), d.log_time,
+                          d.log_time)
+        return True
+
+    def _add(self, key: str, cid: int, payload: bytes, log_ns: int, publish_ns: int) -> None:
         seq = self._seq[key] = self._seq[key] + 1
-        self._writer.add_message(channel_id=cid, log_time=recv_ns, data=payload, publish_time=publish_ns,
+        self._writer.add_message(channel_id=cid, log_time=log_ns, data=payload, publish_time=publish_ns,
                                  sequence=seq & 0xFFFFFFFF)
+        count = self.counts[key]
         count.messages += 1
         count.bytes += len(payload)
         self._dirty = True
-        return True
+
+    def _derived_channel(self, topic: str, schema_name: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                sid = self._schemas[schema_name] = self._writer.register_schema(
+                    name=schema_name, encoding="jsonschema", data=msgspec.json.encode(foxglove.SCHEMAS[schema_name]))
+            cid = self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
+                                                                       schema_id=sid)
+            self.counts[topic] = ChannelCount(topic, schema_name)
+            self._seq[topic] = 0
+        return cid
+
+    def attach(self, name: str, data: bytes, media_type: str = "application/octet-stream",
+               time_ns: int | None = None) -> None:
+        """Attach a file (the scenario, the network, up.json, …) to the recording."""
+        now = time.time_ns() if time_ns is None else time_ns
+        self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
+        self._dirty = True
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+        self._dirty = True
 
     def maybe_flush(self, now: float | None = None) -> None:
         """Close the open chunk and flush it to the OS if ``flush_s`` has passed since the last flush."""
@@ -232,15 +266,19 @@ class Recorder:
     def backlog(self) -> int:
         return 0
 
-    def close(self) -> McapSink:
-        """Stop receiving, write what is queued, finish the file."""
+    def close(self, before_finish: Callable[[], None] | None = None) -> McapSink:
+        """Stop receiving, write what is queued, (``before_finish``: e.g. attach files), finish the file."""
         self._stop.set()
         self._thread.join()
         try:
             self._sub.undeclare()
         except Exception:
             pass
-        self._sink.finish()
+        try:
+            if before_finish is not None:
+                before_finish()
+        finally:
+            self._sink.finish()
         return self._sink
 
 

@@ -140,8 +140,9 @@ def acl_config() -> dict[str, object]:
         if ident.full:
             rules.append(_rule(f"{name}-all", MESSAGES, ("ingress", "egress"), ("**",)))
             own.append(f"{name}-all")
-        if ident.puts:
-            rules.append(_rule(f"{name}-put", ("put", "delete"), ("ingress",), ident.puts))
+        puts = [*ident.puts, *(f"{_C}/{n}/log" for n in ident.nodes)]   # every node publishes its log records
+        if puts:
+            rules.append(_rule(f"{name}-put", ("put", "delete"), ("ingress",), puts))
             own.append(f"{name}-put")
         serve = [f"{_C}/{n}/status" for n in ident.nodes] + list(ident.queryables)
         if serve:

@@ -12,6 +12,7 @@ at its nominal rate in simulated time), 1 otherwise, 2 for bad options.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from collections.abc import Sequence
@@ -41,6 +42,8 @@ def parser(prog: str = "minisim cosim") -> Parser:
     p.add_argument("--seed", type=int, default=0, help="seed of SUMO, the driver's noise and the sensors (0)")
     p.add_argument("--output", required=True, metavar="RUN.mcap", help="the recording to write")
     p.add_argument("--summary", default=None, metavar="S.json", help="write the summary here (default: stdout)")
+    p.add_argument("--report", default=None, metavar="DIR",
+                   help="also write the run's report.html and summary.json (minisim report) into DIR")
     r = p.add_argument_group("rates (the live services' defaults; other values to try the rates of a cabin)")
     r.add_argument("--sync-hz", type=positive_float, default=GatewayOptions().sync_hz, metavar="HZ",
                    help=f"the gateway's SYNC rate ({GatewayOptions().sync_hz:g})")
@@ -58,7 +61,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "minisim cosim") -> int:
 
 
 def _run(args: argparse.Namespace, prog: str) -> int:
-    from services.cosim.cabin import Cabin, CosimOptions, write_summary
+    from services.cosim.cabin import Cabin, CosimOptions, report_verdict, write_summary
     from services.cueing.base import load_conditions
 
     setup_logging(False)
@@ -71,6 +74,8 @@ def _run(args: argparse.Namespace, prog: str) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise UsageError(f"--output {out}: folder {out.parent} does not exist")
+    if args.report and Path(args.report).exists() and not Path(args.report).is_dir():
+        raise UsageError(f"--report {args.report}: not a folder")
     sync = args.sync_hz
     state_every = max(1, round(sync / rates.DRIVES_STATE_HZ))   # as the live gateway's default
     o = CosimOptions(scenario=args.scenario, condition=args.condition, algorithm=args.algorithm,
@@ -85,8 +90,10 @@ def _run(args: argparse.Namespace, prog: str) -> int:
         cabin = Cabin(o)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    sink = McapSink(out, metadata=meta)
+    sink = McapSink(out, metadata=meta, derive=True)
     cabin.sink = sink
+    handler = cabin.log_handler()
+    logging.getLogger().addHandler(handler)
     wall0 = time.perf_counter()
     try:
         if not args.quiet and sys.stderr.isatty():
@@ -99,10 +106,15 @@ def _run(args: argparse.Namespace, prog: str) -> int:
         else:
             cabin.run()
     finally:
+        logging.getLogger().removeHandler(handler)
         sink.finish()
         cabin.close()
     wall = time.perf_counter() - wall0
     summary = cabin.summary()
+    if args.report:
+        from services.launcher.report import write_report
+
+        write_report(out, Path(args.report), verdict=report_verdict(summary))
     if args.summary:
         write_summary(summary, args.summary)
     else:

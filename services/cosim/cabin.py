@@ -33,7 +33,7 @@ import msgspec
 import numpy as np
 
 from services.common import messages, rates
-from services.common.keys import WORLD_TRAFFIC, CabinKeys
+from services.common.keys import WORLD_ROAD, WORLD_TRAFFIC, CabinKeys
 from services.common.messages import (
     DriverInput,
     PlatformSetpoint,
@@ -158,7 +158,7 @@ class Cabin:
         check_network(sc, net)
         self.world = World(sc, net, seed=o.seed, step_s=1.0 / o.traffic_hz, cabins=(o.cabin,))
         try:
-            road = road_message(self.world.road(), o.scenario)
+            road = self.road = road_message(self.world.road(), o.scenario)
             params = driver_models.load_profile(o.profile)
             replay = read_replay(o.driver.removeprefix("replay:")) if o.driver.startswith("replay:") else None
             if replay is None and o.driver != "auto":
@@ -300,9 +300,34 @@ class Cabin:
 
     # --- the run ---
 
+    def log_handler(self) -> logging.Handler:
+        """Writes the run's log records (INFO and above) into the recording as the live services publish theirs:
+        on ``<service>/log`` (the service from the logger's name ``minisim.<service>``, else ``cosim``), stamped
+        with simulated time."""
+        cabin = self
+
+        class _ToSink(logging.Handler):
+            def emit(self, record: logging.LogRecord) -> None:
+                if cabin.sink is None:
+                    return
+                svc = record.name.split(".")[1] if record.name.startswith("minisim.") else "cosim"
+                try:
+                    key = cabin.keys.log(svc)
+                except ValueError:
+                    key = cabin.keys.log("cosim")
+                ns = round(cabin.t * 1e9)
+                rec = messages.LogRecord(t=cabin.t, stamp_ns=ns, service=key.split("/")[2], level=record.levelno,
+                                         name=record.name[:256], message=record.getMessage()[:4096],
+                                         file=record.pathname[-256:], line=max(record.lineno, 0))
+                cabin.sink.write(key, messages.encode(rec), "application/json", ns, ns)
+
+        return _ToSink(logging.INFO)
+
     def run(self, progress: Callable[[float], None] | None = None) -> None:
         """Boot the drives, then tick until ``duration`` (``progress(t)`` every simulated second)."""
         logging.getLogger("canopen").setLevel(logging.WARNING)     # it logs every SDO transfer at INFO
+        if self.sink is not None:       # the road, as the live recorder writes the traffic's answer
+            self.sink.write(WORLD_ROAD, messages.encode(self.road), "application/json", 0, 0)
         self.chain.boot()
         n = round(self.o.duration / self.dt)
         every = round(1.0 / self.dt)
@@ -337,10 +362,17 @@ class Cabin:
         hits = sum(a.end_stop_hits for a in self.chain.axes.values())
         inside = lim is None or (f.max_rail_abs <= max(lim.soft_max, -lim.soft_min) + 1e-9
                                  and f.max_rail_speed <= lim.velocity + 1e-6)
-        ok = (stayed and f.collisions == 0 and hits == 0 and inside
-              and all(c["within_10pct"] for c in channels.values() if c["nominal_hz"]))
+        reasons = ([] if stayed else [f"the gateway did not reach running and stay there (mode {g.mode})"]) + \
+            [f"fault: {x}" for x in f.faults] + \
+            ([f"{f.collisions} collision(s)"] if f.collisions else []) + \
+            ([f"{hits} end-stop hit(s)"] if hits else []) + \
+            ([] if inside else ["the rail left the envelope's limits"]) + \
+            [f"{key}: {c['rate_hz']:g} Hz of {c['nominal_hz']:g} nominal" for key, c in channels.items()
+             if c["nominal_hz"] and not c["within_10pct"]]
+        ok = not reasons
         return {
             "ok": ok,
+            "reasons": reasons,
             "options": {"scenario": o.scenario, "condition": o.condition, "algorithm": o.algorithm,
                         "driver": o.driver, "profile": o.profile, "duration_s": o.duration, "seed": o.seed,
                         "sync_hz": o.gateway.sync_hz, "cueing_hz": o.vehicle_hz / self.e_cueing,
@@ -378,6 +410,17 @@ class Cabin:
                 k.platform_setpoint: cue_hz, k.seat_setpoint: o.vehicle_hz / self.e_seat,
                 k.haptics_torque: o.gateway.sync_hz / o.gateway.state_every,
                 k.drives_state: o.gateway.sync_hz / o.gateway.state_every}
+
+
+def report_verdict(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary in the shape of ``up.json``'s verdict, for ``minisim report`` (services.launcher.report)."""
+    g = summary["gateway"]
+    return {"ok": summary["ok"], "reasons": summary["reasons"], "drive_chain": {
+        "answered": True, "mode": g["mode"], "running_after_s": g["running_from_s"],
+        "seconds_in_mode": g["seconds_in_mode"], "faults": g["faults"], "watchdog_trips": g["watchdog_trips"],
+        "missed_syncs": g["syncs_lost"], "late_syncs": 0,
+        "driver_to_can_ms": {f"{axis}_ms_{q}": v[q] for axis, v in summary["driver_to_can_ms"].items()
+                             for q in ("p50", "p99")}}}
 
 
 def write_summary(summary: dict[str, Any], path: str | Path) -> None:

@@ -76,6 +76,10 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
                         "haptics/torque from minisim-haptics")
     p.add_argument("--haptics-params", default=None, metavar="FILE.toml",
                    help="with --haptics: haptics parameters (default config/haptics.toml)")
+    p.add_argument("--can-log", default=None, metavar="FILE",
+                   help="write every CAN frame the gateway sends and receives to FILE (overwritten), in the format "
+                        f"of its suffix ({', '.join(canbus.CAN_LOG_SUFFIXES)}: python-can's can.Logger; .csv has "
+                        "no direction); complete when the gateway stops (SIGINT/SIGTERM). Default: off")
     p.add_argument("--verbose", "-v", action="store_true")
     add_bus_arguments(p)
     return p
@@ -120,6 +124,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             opts = canbus.can_options(args)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
+        if args.can_log is not None:
+            try:
+                canbus.check_log_path(args.can_log)
+            except ValueError as exc:
+                raise UsageError(f"--can-log {exc}") from None
         gopts = GatewayOptions(sync_hz=args.sync_hz, state_every=round(every), boot_timeout=args.boot_timeout,
                                cabin_every=max(1, round(args.sync_hz / rates.DRIVER_HZ)), catch_up=catch_up)
         decoder = CabinDecoder(load_dbc()) if args.cabin_input else None
@@ -144,7 +153,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             except (can.CanError, OSError, ValueError) as exc:
                 raise UsageError(f"cannot open CAN bus {opts.interface} {opts.channel}: {exc}") from None
             where = f"{opts.interface} {opts.channel} port {opts.port}"
+        trace: canbus.CanTrace | None = None
         try:
+            if args.can_log is not None:
+                # every frame in and out passes the bus object (the loop's drain and sends, canopen's SDO): wrap it;
+                # its shutdown below then closes the trace too. udp_multicast loops our own frames back: not logged
+                try:
+                    trace = canbus.CanTrace(args.can_log, channel=opts.channel if drives is None else "emulated",
+                                            log=node.log)
+                except OSError as exc:
+                    raise UsageError(f"--can-log {args.can_log}: cannot write: {exc.strerror or exc}") from None
+                bus = canbus.TracedBus(bus, trace, echoes=drives is None and opts.interface == "udp_multicast")
+                node.log.info("CAN trace to %s", trace.path)
             listeners = [_CabinListener(decoder)] if decoder is not None else []
             master = Master(bus, MasterConfig(axes=tuple(names), eds_dir=args.eds_dir,
                                               cycle_us=round(1e6 / args.sync_hz),
@@ -155,11 +175,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                               args.state_rate, ",".join(names),
                               f", haptic wheel loop here ({wheel.steps} controller steps per SYNC)" if wheel else "")
                 return run_node(node, gw, bitrate=opts.bitrate, cabin_decoder=decoder, realtime=args.realtime,
-                                drives=drives, wheel=wheel)
+                                drives=drives, wheel=wheel, can_log=trace)
             finally:
                 master.close()
         finally:
-            bus.shutdown()
+            bus.shutdown()              # with --can-log: stops the trace first (the file complete)
+            if trace is not None:
+                node.log.info("CAN trace: %d frames written to %s%s", trace.frames, trace.path,
+                              f" ({trace.errors} write error, {trace.dropped} frames dropped)"
+                              if trace.errors or trace.dropped else "")
             if drives is not None:
                 drives.bus.shutdown()
 

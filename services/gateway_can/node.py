@@ -10,7 +10,8 @@ from the haptic wheel loop stepped in this loop (newest ``vehicle/state`` + the 
 ``drives/state`` is published every ``--state-rate`` (default 250 Hz, every 2nd SYNC at the default 500 Hz).
 Status: the gateway's figures, the cycle time, the bus load, and the driver → CAN latency per axis
 (``driver_to_can_<axis>_ms_p50/p99/max``: from a ``driver/input``'s stamp, carried hop by hop in
-``input_stamp_ns``, to the send of the first SYNC cycle whose target carries it).
+``input_stamp_ns``, to the send of the first SYNC cycle whose target carries it); with ``--can-log`` the trace's
+``can_log_frames``, ``can_log_errors`` (a write error stops the trace, not the gateway) and ``can_log_dropped``.
 
 ``drives/state`` time stamps: ``sync_count`` is the number of the SYNC whose feedback the state reports (the rail's
 newest TPDO: the drives' own time, one period per SYNC); ``t`` is the simulation time of the rail setpoint the
@@ -34,7 +35,7 @@ import numpy as np
 
 from services.common import rates
 from services.common.bus import Mailbox, Node, SourceLock
-from services.common.canbus import drain
+from services.common.canbus import CanTrace, drain
 from services.common.loop import RateLoop, go_realtime, percentile_stats
 from services.common.messages import (
     DriverInput,
@@ -105,14 +106,15 @@ class EffectLatency:
 
 def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder: Any = None,
              stop: threading.Event | None = None, realtime: int = 0, drives: DriveBus | None = None,
-             wheel: WheelLoop | None = None, vehicle_stale_s: float = 0.1) -> int:
+             wheel: WheelLoop | None = None, vehicle_stale_s: float = 0.1, can_log: CanTrace | None = None) -> int:
     """Loop at the SYNC rate until ``node.stop_event`` (or ``stop``); ``bitrate`` for the bus-load figure;
     ``realtime`` > 0: the process's threads at that SCHED_FIFO priority (services.common.loop.set_realtime).
     ``drives``: emulated drives in this process, on the other end of the master's bus (a
     :class:`~services.common.canbus.LockstepBus` pair): they handle each cycle's frames right after they are sent,
     and answer before the next cycle, as on a real bus. ``wheel``: the haptic wheel loop in this loop
     (services.haptics.wheel_loop) instead of ``haptics/torque`` from the haptics service; its torque is then
-    published on ``haptics/torque`` with ``drives/state``."""
+    published on ``haptics/torque`` with ``drives/state``. ``can_log``: the trace of the master's bus (a
+    :class:`~services.common.canbus.TracedBus` logs the frames; its owner stops it): its counters in the status."""
     o = gw.opts
     stop_ev = stop or node.stop_event
     keys = node.keys
@@ -180,6 +182,8 @@ def run_node(node: Node, gw: Gateway, *, bitrate: int = 1_000_000, cabin_decoder
             out.update({f"drives_{k}": v for k, v in drives.status().items()})
         if wheel is not None:
             out.update({f"haptics_{k}": v for k, v in wheel.runner.figures().items()})
+        if can_log is not None:
+            out.update(can_log.figures())
         if cabin_decoder is not None:
             out["cabin_frames"] = cabin_decoder.frames
             out["cabin_malformed"] = cabin_decoder.malformed

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import socket
 import sys
 import threading
@@ -14,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 from services.common import keys
+from services.common.build import build_info
 from services.common.bus import Node, query_one
 from services.common.cli import (
     Parser,
@@ -40,6 +42,13 @@ def record_parser(prog: str = "minisim record") -> Parser:
     p.add_argument("--flush", type=positive_float, default=0.25, metavar="S",
                    help="close and flush a chunk at least every S seconds: what a SIGKILL can lose (0.25)")
     p.add_argument("--name", default="recorder", help="service name for liveliness/status (recorder)")
+    p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
+                   help="add to the recording's 'minisim' metadata (scenario, condition, algorithm, …; repeatable)")
+    p.add_argument("--attach", action="append", default=[], metavar="PATH",
+                   help="attach this file, or every file in this folder, to the recording when it is finished (read "
+                        "then: files a run writes can be attached; a missing one is logged and skipped; repeatable)")
+    p.add_argument("--no-viz", action="store_true",
+                   help="do not write the derived Foxglove channels (viz/<cabin>/tf, viz/world/scene, viz/log)")
     p.add_argument("--quiet", "-q", action="store_true", help="do not print the per-channel counts")
     add_bus_arguments(p)
     return p
@@ -66,9 +75,15 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
         except OSError as exc:
             node.close()
             raise UsageError(f"cannot write {out}: {exc.strerror}") from None
+        extra: dict[str, str] = {}
+        for kv in args.meta:
+            k, sep, v = kv.partition("=")
+            if not sep or not k:
+                raise UsageError(f"--meta expects KEY=VALUE, got {kv!r}")
+            extra[k] = v
         meta = {"cabin": opts.cabin, "keys": args.keys, "host": socket.gethostname(),
-                "started_ns": str(time.time_ns()), "command": " ".join(sys.argv)}
-        sink = McapSink(fh, flush_s=args.flush, metadata=meta)
+                "started_ns": str(time.time_ns()), "command": " ".join(sys.argv), **build_info(), **extra}
+        sink = McapSink(fh, flush_s=args.flush, metadata=meta, derive=not args.no_viz)
         rec = Recorder(node.session, args.keys, sink)
         if zenoh.KeyExpr(args.keys).intersects(zenoh.KeyExpr(keys.WORLD_ROAD)):
             threading.Thread(target=_record_road, args=(node, rec), name="road", daemon=True).start()
@@ -80,7 +95,7 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
         try:
             node.stop_event.wait(args.duration)
         finally:
-            rec.close()
+            rec.close(before_finish=lambda: _attach(sink, args.attach))
             fh.close()
             node.close()
         if not args.quiet:
@@ -90,6 +105,28 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
     return run_cli(prog, body)
 
 
+def _attach(sink: McapSink, paths: list[str]) -> None:
+    files: list[tuple[Path, str]] = []
+    for name in paths:
+        root = Path(name)
+        if root.is_dir():
+            files += [(f, f.relative_to(root.parent).as_posix()) for f in sorted(root.rglob("*")) if f.is_file()]
+        else:
+            files.append((root, root.name))
+    for path, label in files:
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            log.warning("not attached: %s (%s)", path, exc.strerror)
+            continue
+        sink.attach(label, data, _MEDIA.get(path.suffix, "application/octet-stream"))
+
+
+_MEDIA = {".toml": "application/toml", ".json": "application/json", ".xml": "application/xml",
+          ".dbc": "text/plain", ".eds": "text/plain", ".json5": "application/json5"}
+
+
+log = logging.getLogger("minisim.recorder")
 ROAD_RETRY_S = 2.0  # [s] between questions to world/road until the traffic answers
 
 

@@ -19,6 +19,7 @@ import functools
 import json
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -34,6 +35,7 @@ from rich.console import Console
 from rich.live import Live
 
 from services.audio_visual.page import page_built
+from services.common.build import build_info
 from services.common.bus import (
     DEFAULT_ROUTER_ENDPOINT,
     SECURE_ROUTER_ENDPOINT,
@@ -58,10 +60,15 @@ from services.common.cli import (
 from services.common.keys import CabinKeys, check_chunk, service_of_alive_key
 from services.common.loop import REALTIME_PRIORITY
 from services.common.messages import Status
+from services.common.params import CONFIG_DIR
+from services.cueing.algorithms import ALGORITHMS
+from services.cueing.base import load_conditions
+from services.launcher.analysis import Signals, read_signals, tracking
 from services.launcher.registry import RECORDER, SERVICES, ServiceSpec
-from services.launcher.report import rail_tracking, write_report
+from services.launcher.report import write_report
 from services.launcher.status import collect, status_table
 from services.launcher.verdict import Drive, cpu_seconds, judge
+from services.traffic.scenario import load_scenario
 
 REALTIME_SERVICES = ("drives", "gateway_can", "vehicle", "cueing", "seat")
 """The threads that keep the cabin's deadlines: the SYNC (with the emulated drives and the wheel loop in it), the
@@ -70,6 +77,8 @@ cueing at normal priority once left a 20 ms gap: a watchdog trip)."""
 NICE_SERVICES = ("drives", "gateway_can", "vehicle", "driver", "cueing", "seat", "haptics", "traffic")
 """Started with ``--nice`` (every service of the cabin; not the recorder, whose ring buffers absorb a wait)."""
 DEFAULT_DURATION_S = 70.0  # the platoon scenario: its lead stops at 59 s
+DEFAULT_SCENARIO = "platoon"
+DEFAULT_ALGORITHM = "classical"
 
 
 @dataclass
@@ -133,6 +142,14 @@ def up_parser(prog: str = "minisim up") -> Parser:
     p.add_argument("--no-router", action="store_true",
                    help="do not host a router (one runs elsewhere: give --connect)")
     p.add_argument("--no-live", action="store_true", help="no live table, print events as lines")
+    run = p.add_argument_group("what is driven (recorded in up.json and the recording's metadata)")
+    run.add_argument("--scenario", default=DEFAULT_SCENARIO, help=f"traffic scenario ({DEFAULT_SCENARIO})")
+    run.add_argument("--condition", default=None,
+                     help="motion condition of config/conditions.toml for cueing and seat (default: full)")
+    run.add_argument("--algorithm", default=DEFAULT_ALGORITHM, choices=ALGORITHMS,
+                     help=f"cueing algorithm ({DEFAULT_ALGORITHM})")
+    p.add_argument("--can-trace", action="store_true",
+                   help="record the gateway's CAN traffic into <out>/can.blf (python-can's BLF; any CAN tool reads it)")
     p.add_argument("--http-port", type=port_number, default=8080, metavar="PORT",
                    help="port of the web page (minisim-av: the driver's view, dashboard, sound); 0: any free port "
                         "(8080)")
@@ -218,6 +235,14 @@ class Supervisor:
                     self.unbuilt.append(spec)
                     continue
                 extra += ["--http-port", str(self.args.http_port)]
+            if spec.name == "traffic":
+                extra += ["--scenario", self.args.scenario, "--outputs", str(self.out / "sumo")]
+            if spec.name == "cueing":
+                extra += ["--algorithm", self.args.algorithm]
+            if spec.name in ("cueing", "seat", "audio_visual") and self.args.condition is not None:
+                extra += ["--condition", self.args.condition]
+            if spec.name == "gateway_can" and self.args.can_trace:
+                extra += ["--can-log", str(self.out / "can.blf")]
             if self.args.drives == "in-gateway":
                 if spec.name == "drives":
                     continue            # emulated inside the gateway's process (--emulate-drives)
@@ -234,13 +259,27 @@ class Supervisor:
             self.children.append(Child(spec.name, argv, logs / f"{spec.name}.log"))
         if not self.args.no_record and (only is None or RECORDER.name in only) and RECORDER.name not in skip:
             self.recording = Path(self.args.record) if self.args.record else self.out / "recording.mcap"
-            argv = [sys.executable, "-m", RECORDER.module, str(self.recording), "--quiet", *bus]
+            meta = [f"--meta={k}={v}" for k, v in self.what().items()]
+            attach = [f"--attach={self.out / 'config'}", f"--attach={self.out / 'sumo' / 'scenario'}"]
+            argv = [sys.executable, "-m", RECORDER.module, str(self.recording), "--quiet", *meta, *attach, *bus]
             self.children.append(Child(RECORDER.name, argv, logs / "recorder.log"))
         for spec in self.args.service:
             name, argv = _extra(spec)
             if any(c.name == name for c in self.children):
                 raise UsageError(f"--service {name}: a service of that name is already started")
             self.children.append(Child(name, [*argv, *bus], logs / f"{name}.log"))
+
+    def what(self) -> dict[str, str]:
+        """What is driven, as the recording's metadata and up.json name it."""
+        return {"scenario": self.args.scenario, "condition": self.args.condition or "full",
+                "algorithm": self.args.algorithm, "cabin": self.opts.cabin}
+
+    def keep_config(self) -> None:
+        """Copy the configuration the services read (cabin limits, drives' EDS, the cabin DBC, vehicle, driver,
+        seat, haptics, gateway, conditions, scenarios) into the run folder: with up.json's command lines it is
+        what the run was made of (SUMO's network and outputs are in <out>/sumo, written by the traffic)."""
+        shutil.copytree(CONFIG_DIR, self.out / "config", dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("foxglove"))
 
     def say(self, text: str) -> None:
         self.console.print(text)
@@ -283,6 +322,8 @@ class Supervisor:
     def start_children(self, subset: list[Child] | None = None) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "logs").mkdir(exist_ok=True)
+        if not (self.out / "config").exists():
+            self.keep_config()
         for child in subset if subset is not None else self.children:
             child.log_fh = child.log_path.open("wb")
             try:
@@ -500,18 +541,23 @@ class Supervisor:
         else:
             verdict = {"ok": False, "reasons": failures or ["the drive did not start"]}
         dc = verdict.get("drive_chain")
-        tr = None
-        if isinstance(dc, dict) and self.recording is not None and self.recording.exists():
+        signals: Signals | None = None
+        if self.recording is not None and self.recording.exists():
             try:
-                tr = rail_tracking(self.recording, self.opts.cabin)
+                signals = read_signals(self.recording, self.opts.cabin)
             except Exception as exc:   # an unreadable recording is said in the report, not here
-                dc["rail_tracking_error"] = f"{type(exc).__name__}: {exc}"
-            if tr is not None:
-                dc.update(tr.figures())
+                if isinstance(dc, dict):
+                    dc["rail_tracking_error"] = f"{type(exc).__name__}: {exc}"
+        tr = tracking(signals) if signals is not None else None
+        if isinstance(dc, dict) and tr is not None:
+            dc.update(tr.figures())
         doc = {
             "ok": bool(verdict["ok"]),
             "reasons": verdict["reasons"],
             "cabin": self.opts.cabin,
+            **{k: v for k, v in self.what().items() if k != "cabin"},
+            "build": build_info(),
+            "command": ["minisim", "up", *self.args.argv],
             "duration_s": round(time.monotonic() - started, 3),
             "interrupted": interrupted,
             "recording": str(self.recording) if self.recording else None,
@@ -530,7 +576,7 @@ class Supervisor:
         (self.out / "up.json").write_text(json.dumps(doc, indent=2))
         recording = self.recording if self.recording is not None and self.recording.exists() else None
         try:
-            self.report_path = write_report(recording, self.out, doc, tracking=tr)
+            self.report_path = write_report(recording, self.out, doc, signals=signals)
         except Exception as exc:  # a report that cannot be written is a failure of the run, said as such
             failures.append(f"report: could not be written: {type(exc).__name__}: {exc}")
         reasons = list(verdict["reasons"]) + [f for f in failures if f not in verdict["reasons"]]
@@ -566,6 +612,7 @@ def _die_with_parent() -> None:
 
 def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
     args = parse(up_parser(prog), argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
 
     def body() -> int:
         if not 0 <= args.realtime <= 99:
@@ -574,6 +621,12 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
             raise UsageError(f"--nice must be -20..19, got {args.nice}")
         if args.duration < 0:
             raise UsageError(f"--duration must be >= 0, got {args.duration}")
+        try:
+            load_scenario(args.scenario)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--scenario {args.scenario}: {exc}") from None
+        if args.condition is not None and args.condition not in load_conditions():
+            raise UsageError(f"unknown --condition {args.condition!r} (known: {', '.join(load_conditions())})")
         if args.router_listen is None:
             args.router_listen = SECURE_ROUTER_ENDPOINT if args.secure else DEFAULT_ROUTER_ENDPOINT
         check_endpoint(args.router_listen)

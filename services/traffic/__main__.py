@@ -10,6 +10,7 @@ from services.common import rates
 from services.common.bus import Node
 from services.common.cli import Parser, UsageError, add_bus_arguments, positive_float, rate_hz, run_service
 from services.common.keys import check_chunk
+from services.traffic.cli import add_outputs_argument
 from services.traffic.node import run_node
 from services.traffic.scenario import check_network, load_scenario, network_path
 
@@ -26,6 +27,7 @@ def parser(prog: str = "minisim-traffic") -> Parser:
     p.add_argument("--stale", type=positive_float, default=0.5, metavar="S",
                    help="ego state older than S s is held (0.5)")
     p.add_argument("--cache", default=None, metavar="DIR", help="network cache (~/.cache/minisim/networks)")
+    add_outputs_argument(p)
     add_bus_arguments(p)
     return p
 
@@ -40,7 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sc = load_scenario(args.scenario)
         net = network_path(sc, args.cache)
         check_network(sc, net)
-        with World(sc, net, seed=args.seed, step_s=1.0 / args.rate, cabins=cabins) as world:
+        # SIGTERM/SIGINT end run_node; leaving the block closes SUMO, which completes the --outputs files
+        with World(sc, net, seed=args.seed, step_s=1.0 / args.rate, cabins=cabins, outputs=args.outputs) as world:
             return run_node(node, world, cabins, args.scenario, args.rate, args.stale)
 
     return run_service("minisim-traffic", "traffic", parser(), argv, body)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -16,10 +17,26 @@ from services.common.cli import Parser, UsageError, dispatch, parse, positive_fl
 from services.common.keys import WORLD_TRAFFIC
 from services.common.messages import RoadGeometry, WorldTraffic, decoder
 from services.traffic.metrics import EgoSample, EgoSeries, ego_series
+from services.traffic.outputs import check_outputs_dir
 from services.traffic.scenario import check_network, load_scenario, network_path
 
 OUT_COLUMNS = ("t", "ego_x", "ego_y", "ego_speed", "ego_accel", "gap", "time_headway", "ttc", "lead_speed",
                "vehicles")
+
+
+def outputs_dir(value: str) -> Path:
+    """argparse type: a folder for SUMO's outputs (existing, or new in an existing parent), else one line why."""
+    try:
+        return check_outputs_dir(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_outputs_argument(p: argparse.ArgumentParser) -> None:
+    """``--outputs DIR``: SUMO's fcd/tripinfo/ssm outputs and a copy of the scenario (services/traffic/outputs.py)."""
+    p.add_argument("--outputs", type=outputs_dir, default=None, metavar="DIR",
+                   help="write SUMO's fcd.xml, tripinfo.xml and ssm.xml (TTC, DRAC, PET of every vehicle) into DIR, "
+                        "and the scenario, network and vehicle types SUMO loaded into DIR/scenario/ (default: off)")
 
 
 def _ego_trace(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -52,6 +69,7 @@ def simulate_main(argv: Sequence[str] | None, prog: str) -> int:
     p.add_argument("--output", required=True, metavar="OUT.csv")
     p.add_argument("--summary", required=True, metavar="SUMMARY.json")
     p.add_argument("--plot", default=None, metavar="PNG", help="also draw gap, headway, speeds and TTC over time")
+    add_outputs_argument(p)
     args = parse(p, argv)
 
     def body() -> int:
@@ -66,7 +84,8 @@ def simulate_main(argv: Sequence[str] | None, prog: str) -> int:
         trace = _ego_trace(args.ego_trace) if args.ego_trace else None
         duration = args.duration if args.duration is not None else _profile_duration(sc)
         snaps, summary = simulate(sc, net, duration_s=duration, seed=args.seed,
-                                  ego_model="external" if trace is not None else args.ego_model, ego_trace=trace)
+                                  ego_model="external" if trace is not None else args.ego_model, ego_trace=trace,
+                                  outputs=args.outputs)
         rows = [_row(s) for s in snaps]
         np.savetxt(args.output, np.asarray(rows, dtype=float), delimiter=",", header=",".join(OUT_COLUMNS),
                    comments="", fmt="%.6g")

@@ -258,6 +258,7 @@ class Scenario:
     profile: SpeedProfileSpec = field(default_factory=SpeedProfileSpec)
     flows: tuple[FlowSpec, ...] = ()
     base_dir: str = ""  # folder of the scenario file (set by load_scenario; resolves network.file)
+    source: str = ""  # the scenario file itself (set by load_scenario; copied into a run's outputs)
 
     def __post_init__(self) -> None:
         _check_pos(self, "step_s")
@@ -296,8 +297,9 @@ def scenario_from_mapping(doc: dict[str, Any], where: str, base_dir: str = "") -
         for i, fl in enumerate(flows):
             if isinstance(fl, dict):
                 _prepare_vtype(fl, f"{where}:flows[{i}]")
-    if "base_dir" in doc:
-        raise ConfigError(f"{where}:base_dir: unknown parameter (set from the file's location)")
+    for key in ("base_dir", "source"):
+        if key in doc:
+            raise ConfigError(f"{where}:{key}: unknown parameter (set from the file's location)")
     sc = from_mapping(Scenario, doc, f"{where}:" if where else "")
     return replace(sc, base_dir=base_dir)
 
@@ -313,7 +315,8 @@ def scenario_path(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a scenario by name or path (:class:`ConfigError` names the file and field)."""
     path = scenario_path(name_or_path)
-    return scenario_from_mapping(load_toml(path), str(path), str(path.resolve().parent))
+    sc = scenario_from_mapping(load_toml(path), str(path), str(path.resolve().parent))
+    return replace(sc, source=str(path.resolve()))
 
 
 def platoon_positions(sc: Scenario) -> list[float]:

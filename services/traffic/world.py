@@ -25,6 +25,9 @@ No Zenoh here: :class:`World` is stepped by the traffic node (live, on absolute 
   so a SUMO-driven ego follows its platoon instead of overtaking it.
 * **Reading**: one vehicle context subscription on the first ego covering the whole network returns every
   vehicle's variables in one call per step; ``vehicle.getLeader`` per ego gives leader and gap.
+* **Outputs** (``outputs=DIR``, :mod:`services.traffic.outputs`): SUMO writes ``fcd.xml``, ``tripinfo.xml`` and
+  ``ssm.xml`` (every vehicle, egos included, carries the SSM device) into DIR and completes them in
+  :meth:`World.close`; ``DIR/scenario`` gets the scenario file, the network and the additional file SUMO loaded.
 * **Errors**: a ``TraCIException`` about one vehicle (gone, unknown) is logged on ``minisim.traffic``,
   counted in :attr:`World.errors`, and the step goes on.
 """
@@ -47,6 +50,13 @@ import numpy.typing as npt
 
 from services.traffic.coupling import EgoGeometry, Pose, pose_to_sumo, sumo_angle_to_yaw, sumo_vehicle_to_pose
 from services.traffic.metrics import EgoSample, ego_series
+from services.traffic.outputs import (
+    ADDITIONAL_FILE,
+    check_outputs_dir,
+    sumo_output_args,
+    write_manifest,
+    write_scenario_copy,
+)
 from services.traffic.scenario import (
     Scenario,
     VehicleTypeSpec,
@@ -187,7 +197,7 @@ class World:
 
     def __init__(self, sc: Scenario, net_file: Path, *, seed: int = 0, step_s: float = 0.01,
                  cabins: Sequence[str] = ("cab0",), ego_model: str = "external",
-                 ego_geometry: EgoGeometry | None = None) -> None:
+                 ego_geometry: EgoGeometry | None = None, outputs: str | Path | None = None) -> None:
         if ego_model not in EGO_MODELS:
             raise ValueError(f"ego_model must be one of {', '.join(EGO_MODELS)}, got {ego_model!r}")
         if not cabins or len(set(cabins)) != len(cabins):
@@ -203,17 +213,25 @@ class World:
         self.geometry = ego_geometry = ego_geometry or EgoGeometry()
         self.errors = 0
         self.ego_ids = {c: f"ego_{c}" for c in self.cabins}
+        self.outputs = None if outputs is None else check_outputs_dir(outputs)
         self._closed = True
         self._ts = libsumo = _libsumo()
         self._tc = libsumo.constants
         _, self._profile_v = lead_speed_profile(sc.profile, step_s, seed)
         with tempfile.TemporaryDirectory(prefix="minisim-sumo-") as tmp:
-            add = Path(tmp) / "types.add.xml"
+            # with outputs, SUMO loads the additional file from the run folder: the copy is the file it loaded
+            folder = Path(tmp) if self.outputs is None else write_scenario_copy(self.outputs, sc, net_file)
+            add = folder / ADDITIONAL_FILE
             add.write_text(additional_xml(sc, ego_geometry), encoding="utf-8")
-            libsumo.start([str(sumo_home() / "bin" / "sumo"), "-n", str(net_file), "--additional-files", str(add),
-                           "--step-length", repr(step_s), "--seed", str(seed), "--no-step-log", "true",
-                           "--no-warnings", "true", "--collision.action", "warn", "--collision.check-junctions",
-                           "true", "--begin", "0"])
+            args = [str(sumo_home() / "bin" / "sumo"), "-n", str(net_file), "--additional-files", str(add),
+                    "--step-length", repr(step_s), "--seed", str(seed), "--no-step-log", "true",
+                    "--no-warnings", "true", "--collision.action", "warn", "--collision.check-junctions",
+                    "true", "--begin", "0"]
+            if self.outputs is not None:
+                args += sumo_output_args(self.outputs, step_s)
+                write_manifest(self.outputs, seed=seed, step_s=step_s, cabins=self.cabins, ego_model=ego_model,
+                               geometry=ego_geometry, net_file=net_file, sumo_args=args)
+            libsumo.start(args)
         self._closed = False
         _open_world.append(self)
         try:
@@ -455,6 +473,7 @@ class World:
         return self._spawn[cabin][0]
 
     def close(self) -> None:
+        """Close SUMO; with ``outputs`` this is what completes fcd.xml, tripinfo.xml and ssm.xml."""
         if self._closed:
             return
         self._closed = True
@@ -476,13 +495,14 @@ class World:
 
 def simulate(sc: Scenario, net_file: Path, *, duration_s: float, seed: int = 0, ego_model: str = "idm",
              ego_trace: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None,
-             step_s: float = 0.01) -> tuple[list[Snapshot], dict[str, object]]:
+             step_s: float = 0.01, outputs: str | Path | None = None) -> tuple[list[Snapshot], dict[str, object]]:
     """Run ``duration_s`` [s] offline; returns every step's :class:`Snapshot` and the SUMMARY dict.
 
     ``ego_trace = (t, x, y, yaw)``: the CG pose of cab0's ego over time (world frame, yaw CCW from +x
     [rad]); the ego is then external, placed at the pose linearly interpolated at each step time (held at the
     last sample after the end), with the speed ``|d(x, y)/dt|`` (``np.gradient``). Without a trace the ego
-    is ``ego_model`` (``idm``: SUMO drives it; ``external``: held at its spawn pose).
+    is ``ego_model`` (``idm``: SUMO drives it; ``external``: held at its spawn pose). ``outputs``: SUMO's own
+    outputs into that folder (:mod:`services.traffic.outputs`).
 
     SUMMARY (:data:`SUMMARY_KEYS`): ``vehicles`` distinct vehicle ids seen; ``duration_s`` simulated time;
     the headway figures and ``collisions`` (gap ≤ 0 onsets) from :func:`~services.traffic.metrics.headway_metrics`
@@ -500,7 +520,7 @@ def simulate(sc: Scenario, net_file: Path, *, duration_s: float, seed: int = 0, 
         tyaw_u = np.unwrap(tyaw)
         ego_model = "external"
     snaps: list[Snapshot] = []
-    with World(sc, net_file, seed=seed, step_s=step_s, ego_model=ego_model) as w:
+    with World(sc, net_file, seed=seed, step_s=step_s, ego_model=ego_model, outputs=outputs) as w:
         n = round(duration_s / step_s)
         for _ in range(n):
             if ego_trace is not None:

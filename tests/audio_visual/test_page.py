@@ -10,14 +10,12 @@ from __future__ import annotations
 import io
 import json
 import os
-import shutil
 import sys
 import threading
 import time
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,31 +36,17 @@ from services.common.messages import (
     WorldTraffic,
     encode,
 )
+from tests.browser import CHROMIUM, browser_missing, require_browser
 from tests.conftest import Proc, free_port
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 WAIT_MS = 60_000  # a loaded CI machine renders WebGL in software
 CHROMIUM_ARGS = list(HEADLESS_CHROMIUM_ARGS)
 W, H = 640, 360
 LEAD_GAP_M = 20.0
 
 
-def _missing() -> str:
-    if not page_built():
-        return f"the page is not built in {DIST_DIR} (make web)"
-    if not Path(CHROMIUM).exists():
-        return "chromium is missing (apt-get install chromium)"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "playwright is missing (pip install -e '.[dev]')"
-    return ""
-
-
-if _missing():
-    if os.environ.get("CI"):
-        raise RuntimeError(f"the page's browser tests cannot run in CI: {_missing()}")
-    pytest.skip(_missing(), allow_module_level=True)
+require_browser("the page's browser tests",
+                ("" if page_built() else f"the page is not built in {DIST_DIR} (make web)") or browser_missing())
 
 from playwright.sync_api import Browser, Page, sync_playwright  # noqa: E402
 

@@ -44,6 +44,7 @@ def sample_of(cls: type[messages.Message]) -> messages.Message:
         "DriverInput": dict(throttle=0.4, gear=2, steer=-0.1),
         "GatewayCommand": dict(command="reset", seq=7, reason="operator"),
         "VehicleState": dict(x=3.0, y=-1.0, speed=12.5, engine_rpm=2100.0, gear=3),
+        "LogRecord": dict(service="svc", level=30, name="minisim.svc", message="late SYNC", line=7),
     }
     return cls(t=1.25, stamp_ns=time.time_ns(), **extra.get(cls.__name__, {}))
 
@@ -54,7 +55,7 @@ def key_for(cls: type[messages.Message], k: CabinKeys) -> str:
         "SeatSetpoint": k.seat_setpoint, "HapticsTorque": k.haptics_torque, "DrivesState": k.drives_state,
         "EStop": k.estop, "GatewayCommand": k.gateway_command, "WorldTraffic": "minisim/world/traffic",
         "Status": k.status("svc"),
-        "RoadGeometry": "minisim/world/road",
+        "RoadGeometry": "minisim/world/road", "LogRecord": k.log("svc"),
     }[cls.__name__]
 
 

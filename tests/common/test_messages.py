@@ -81,7 +81,7 @@ def test_non_finite_values_are_refused_at_construction(bad: float) -> None:
 def test_optional_quantities_may_be_null() -> None:
     ego = messages.EgoHeadway(cabin="cab0", vehicle_id="ego", gap=None, ttc=None)
     assert decode(encode(ego), messages.EgoHeadway) == ego
-    assert b'"ttc":null' in encode(ego)
+    assert b"ttc" not in encode(ego)    # left out, not null: see test_viewer_schemas
 
 
 def test_unknown_fields_are_ignored_for_forward_compatibility() -> None:

@@ -68,7 +68,7 @@ def test_recorder_process_records_every_message_with_its_schema(tmp_path: Path, 
         while time.monotonic() < deadline:
             st = [r for r in query_status(node.session, k.status("recorder"), timeout=2.0)
                   if isinstance(r, messages.Status)]
-            if st and st[0].extra.get("written") == 555:
+            if st and int(st[0].extra.get("written", 0)) >= 555:   # + any log records of the nodes
                 break
     rec.p.send_signal(signal.SIGINT)
     stdout, stderr = rec.p.communicate(timeout=WAIT)
@@ -125,8 +125,9 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_salvages(tmp_path: Pa
     res = recover(out, tmp_path / "fixed.mcap")
     assert not res.complete
     with (tmp_path / "fixed.mcap").open("rb") as fh:
-        got = [messages.decode(m.data, messages.VehicleState) for _, _, m in make_reader(fh).iter_messages()]
-    assert res.messages == len(got) > 0
+        got = [messages.decode(m.data, messages.VehicleState)
+               for _, _, m in make_reader(fh).iter_messages(topics=[CabinKeys().vehicle_state])]
+    assert res.per_channel[CabinKeys().vehicle_state] == len(got) > 0
     stamps = [m.stamp_ns for m in got]
     assert stamps == sent_at[: len(stamps)]                      # a prefix, in order, nothing corrupted
     lost = sent_at[len(stamps):]

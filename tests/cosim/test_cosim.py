@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from services.common import messages, rates
-from services.common.keys import WORLD_TRAFFIC, CabinKeys
+from services.common.keys import WORLD_ROAD, WORLD_TRAFFIC, CabinKeys
 from services.common.record import read_messages
 from services.gateway_can import safety
 from tests.conftest import ROOT, child_env
@@ -35,7 +35,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[tuple[Path, 
     procs = []
     for name in ("a", "b"):
         rec, summ = d / f"{name}.mcap", d / f"{name}.json"
-        procs.append((rec, summ, cosim("--duration", str(DURATION), "--output", str(rec), "--summary", str(summ))))
+        report = ["--report", str(d / "a_report")] if name == "a" else []
+        procs.append((rec, summ, cosim("--duration", str(DURATION), "--output", str(rec), "--summary", str(summ),
+                                       *report)))
     out = []
     for rec, summ, p in procs:
         _, err = p.communicate(timeout=900)
@@ -78,7 +80,11 @@ def test_the_recording_has_the_live_channels_on_simulated_time(runs: list[tuple[
     s = json.loads(summ.read_text())
     counts: dict[str, int] = {}
     last: dict[str, int] = {}
+    derived: dict[str, int] = {}
     for m in read_messages(rec, allow_truncated=False):
+        if not m.schema_name.startswith("minisim.") or m.topic == WORLD_ROAD:   # Foxglove's channels, the road
+            derived[m.topic] = derived.get(m.topic, 0) + 1
+            continue
         counts[m.topic] = counts.get(m.topic, 0) + 1
         cls = messages.MESSAGE_TYPES[m.schema_name.removeprefix("minisim.")]
         msg = messages.decode(m.data, cls)            # schema-valid, as a live recording's
@@ -89,6 +95,9 @@ def test_the_recording_has_the_live_channels_on_simulated_time(runs: list[tuple[
             assert m.log_time == round(msg.t * 1e9)    # log time = simulated time
     assert counts == {k: v["messages"] for k, v in s["channels"].items()}
     assert max(last.values()) == pytest.approx(DURATION * 1e9, abs=1e6)
+    # the road once, and the 3D view: a pose per 20 ms of simulated time, the scene at 10 Hz
+    assert derived[WORLD_ROAD] == 1
+    assert derived["viz/cab0/tf"] >= DURATION * 50 and derived["viz/world/scene"] >= DURATION * 10
 
 
 def test_report_and_traffic_metrics_read_the_recording(runs: list[tuple[Path, Path, int, str]],
@@ -105,6 +114,22 @@ def test_report_and_traffic_metrics_read_the_recording(runs: list[tuple[Path, Pa
     assert r.returncode == 0, r.stderr
     m = json.loads(summary.read_text())
     assert m["collisions"] == 0
+
+
+def test_the_cosim_report_judges_the_drive_with_the_cosim_verdict(runs: list[tuple[Path, Path, int, str]]) -> None:
+    rec, summ, _, _ = runs[0]
+    s = json.loads(summ.read_text())
+    folder = rec.parent / "a_report"
+    assert "The drive worked" in (folder / "report.html").read_text()
+    r = json.loads((folder / "summary.json").read_text())
+    assert r["verdict"] == {"ok": True, "reasons": []} == {"ok": s["ok"], "reasons": s["reasons"]}
+    assert (r["condition"], r["algorithm"]) == ("full", "classical")
+    # the report reads the same drive from the recording as the cosim measured in it
+    # (the recording's drives/state at 250 Hz against the cosim's own per-SYNC sampling: a few µm apart)
+    assert r["max_abs_platform_position_m"] == pytest.approx(s["platform"]["rail_max_abs_m"], abs=1e-5)
+    assert r["platform_tracking_rms_m"] == pytest.approx(s["platform"]["rail_tracking_rms_m"], rel=0.2)
+    assert r["latency_driver_to_can_ms_p99"] == s["driver_to_can_ms"]["rail"]["p99"]
+    assert r["collisions"] == 0 and r["rms_perceived_error_mps2"] < r["no_motion_rms_perceived_error_mps2"]
 
 
 @pytest.mark.parametrize(("args", "reason"), [

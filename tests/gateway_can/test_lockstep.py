@@ -331,7 +331,9 @@ def test_an_sdo_answer_lost_at_boot_is_retried() -> None:
         return True
 
     log: list[str] = []
-    with DriveChain(OPTS, master=MasterConfig(sdo_timeout=0.1)) as c:
+    # the SDO client's timeout is wall time (canopen's worker thread): 0.1 s once expired for the retry too on a
+    # loaded machine, whose late answer then met the next request ("Unexpected response 0x60")
+    with DriveChain(OPTS, master=MasterConfig(sdo_timeout=0.5)) as c:
         c.gateway.log = log.append
         c.to_gateway = lose_first_wheel_sdo_answer
         running(c)

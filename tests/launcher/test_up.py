@@ -31,7 +31,8 @@ def up(tmp: Path, *args: str, timeout: float = 120) -> tuple[subprocess.Complete
 
 
 def test_a_short_drive_of_the_whole_cabin_works_and_its_verdict_says_why(tmp_path: Path) -> None:
-    res, out, _ = up(tmp_path, "--duration", "20", "--service", f"probe={PROBE} --name probe", timeout=240)
+    res, out, _ = up(tmp_path, "--duration", "20", "--service", f"probe={PROBE} --name probe", "--can-trace",
+                     timeout=240)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "recorder is alive" in res.stdout and "probe is alive" in res.stdout
     missing = {spec.name for spec in SERVICES if not spec.exists()}
@@ -75,7 +76,48 @@ def test_a_short_drive_of_the_whole_cabin_works_and_its_verdict_says_why(tmp_pat
     assert len(got) > 100
     assert got[0].schema_name == "minisim.HapticsTorque"
     page = (out / "report.html").read_text()
-    assert "minisim/cab0/haptics/torque" in page and "probe" in page
+    assert "minisim/cab0/haptics/torque" in page and "probe" in page and "The drive worked" in page
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == {"ok": True, "reasons": []} and summary["platform_tracking_rms_m"] < 0.002
+    _the_run_folder_holds_what_made_the_run(out, report)
+
+
+def _the_run_folder_holds_what_made_the_run(out: Path, report: dict[str, object]) -> None:
+    import xml.etree.ElementTree as ET
+
+    import can
+    from mcap.reader import make_reader
+
+    assert (report["scenario"], report["condition"], report["algorithm"]) == ("platoon", "full", "classical")
+    build = report["build"]
+    assert isinstance(build, dict) and build["version"] and len(build["commit"]) == 40   # a git checkout
+    for f in ("gateway.toml", "platform.toml", "cabin.dbc", "drives/rail.eds", "scenarios/platoon.toml"):
+        assert (out / "config" / f).is_file(), f
+    # SUMO's own outputs, complete XML after the traffic's normal stop, and the network it loaded
+    fcd = ET.parse(out / "sumo" / "fcd.xml").getroot()
+    assert len(fcd.findall("timestep")) > 100 and fcd.find("timestep/vehicle") is not None
+    assert ET.parse(out / "sumo" / "tripinfo.xml").getroot().tag == "tripinfos"
+    ET.parse(out / "sumo" / "ssm.xml")
+    (net,) = (out / "sumo" / "scenario").glob("*.net.xml")
+    assert ET.parse(net).getroot().tag == "net"
+    # the CAN trace: the SYNCs of the drive, readable by python-can
+    syncs = sum(1 for m in can.LogReader(str(out / "can.blf")) if m.arbitration_id == 0x80)
+    assert syncs > 1000
+    # the recording names what was driven and carries the configuration and the network
+    with (out / "recording.mcap").open("rb") as fh:
+        reader = make_reader(fh)
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}["minisim"]
+        attached = {a.name for a in reader.iter_attachments()}
+    assert (meta["scenario"], meta["condition"], meta["algorithm"], meta["cabin"]) == \
+        ("platoon", "full", "classical", "cab0")
+    assert meta["version"] == build["version"] and meta["commit"] == build["commit"]
+    assert {"config/gateway.toml", "config/cabin.dbc", "config/drives/rail.eds", f"scenario/{net.name}"} <= attached
+    # Foxglove's channels beside the data: the cabin's frames, the scene, and the services' log records
+    topics: dict[str, int] = {}
+    for r in read_messages(out / "recording.mcap", allow_truncated=False):
+        topics[r.topic] = topics.get(r.topic, 0) + 1
+    assert topics["viz/cab0/tf"] > 500 and topics["viz/world/scene"] > 50 and topics["minisim/world/road"] == 1
+    assert topics.get("minisim/cab0/gateway_can/log", 0) >= 1 and topics["viz/log"] >= 1
 
 
 def test_a_drive_whose_emulator_stalls_for_half_a_second_faults_parks_at_neutral_and_is_not_ok(
