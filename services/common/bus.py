@@ -450,6 +450,28 @@ class Mailbox(Subscription, Generic[M]):
 # --- the node --------------------------------------------------------------------------------------
 
 
+def params_json(obj: Any) -> bytes:
+    """Parameters as JSON: dataclasses and msgspec Structs as objects, numpy arrays as lists, non-finite numbers and
+    anything else as their text (a parameter set is for people and tools to read, not to decode exactly)."""
+    def hook(o: Any) -> Any:
+        if hasattr(o, "tolist"):          # numpy arrays and scalars
+            return o.tolist()
+        if isinstance(o, Path):
+            return str(o)
+        return repr(o)
+
+    def finite(o: Any) -> Any:
+        if isinstance(o, float) and not math.isfinite(o):
+            return repr(o)
+        if isinstance(o, dict):
+            return {str(k): finite(v) for k, v in o.items()}
+        if isinstance(o, list | tuple):
+            return [finite(v) for v in o]
+        return o
+
+    return msgspec.json.encode(finite(msgspec.to_builtins(obj, enc_hook=hook, str_keys=True)))
+
+
 LOG_RATE = 20.0
 """[records/s] a node publishes of its log on average (bursts of ``LOG_BURST``); beyond that they are counted and
 dropped, so a storm of warnings cannot load the bus (the service's own stderr still has them all)."""
@@ -457,7 +479,8 @@ LOG_BURST = 100
 
 
 class _BusLogHandler(logging.Handler):
-    """Publishes the process's log records (INFO and above) on the node's ``<service>/log`` key."""
+    """Publishes the process's log records on the node's ``<service>/log`` key: minisim's from INFO, the libraries'
+    (canopen logs every NMT and SDO step at INFO) from WARNING."""
 
     def __init__(self, node: Node) -> None:
         super().__init__(logging.INFO)
@@ -472,6 +495,8 @@ class _BusLogHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         if getattr(self._inside, "on", False) or record.name.startswith("zenoh"):
             return                          # a record logged while publishing one (or by Zenoh itself)
+        if record.levelno < logging.WARNING and not record.name.startswith("minisim"):
+            return
         now = time.monotonic()
         self._tokens = min(float(LOG_BURST), self._tokens + (now - self._last) * LOG_RATE)
         self._last = now
@@ -529,6 +554,10 @@ class Node:
         self._queryable = self.session.declare_queryable(self._status_key, self._on_status)
         self._log_handler = _BusLogHandler(self)
         logging.getLogger().addHandler(self._log_handler)
+        self.params: dict[str, Any] = {}
+        """The service's effective parameters (its options, the parameter sets it built), answered as JSON on
+        ``<service>/params``: ``minisim up`` keeps them in the run folder."""
+        self._params_queryable = self.session.declare_queryable(self.keys.params(self.service), self._on_params)
 
     # endpoints
 
@@ -635,6 +664,13 @@ class Node:
         except Exception as exc:  # never raise into Zenoh's thread
             self.last_error = f"status reply failed: {exc}"
 
+    def _on_params(self, query: zenoh.Query) -> None:
+        try:
+            body = {"service": self.service, "cabin": self.opts.cabin, "params": self.params}
+            query.reply(self.keys.params(self.service), params_json(body), encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception as exc:  # never raise into Zenoh's thread
+            self.last_error = f"params reply failed: {exc}"
+
     # lifetime
 
     def close(self) -> None:
@@ -643,7 +679,7 @@ class Node:
         self._closed = True
         self.stop_event.set()
         logging.getLogger().removeHandler(self._log_handler)
-        for ent in [self._token, self._queryable, *reversed(self._entities)]:
+        for ent in [self._token, self._queryable, self._params_queryable, *reversed(self._entities)]:
             if ent is None:
                 continue
             try:

@@ -267,6 +267,7 @@ def run_service(
     def main_body() -> int:
         setup_logging(getattr(args, "verbose", False))
         node = Node(service, bus_options(args))
+        node.params["options"] = {k: v for k, v in vars(args).items() if not callable(v)}   # defaults resolved
         try:
             stop_on_signals(node.stop_event)
             return body(args, node)

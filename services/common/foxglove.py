@@ -33,9 +33,6 @@ SCENE_TOPIC = "viz/world/scene"
 LOG_TOPIC = "viz/log"
 WORLD_FRAME = "world"
 
-DRIVER_POINT = (0.3, 0.35, 0.0)
-"""[m] the cabin frame's origin in the car's body frame (x forward, y left, z from the centre of gravity): about the
-driver's hip point of a mid-size car, so the cabin model sits where the driver sits."""
 
 LOG_LEVELS = ((50, 5), (40, 4), (30, 3), (20, 2), (0, 1))
 """Python logging level → foxglove.Log level (5 FATAL, 4 ERROR, 3 WARNING, 2 INFO, 1 DEBUG)."""
@@ -219,6 +216,9 @@ class _Cabin:
 class Derive:
     """Feed it every (key, payload, log_time) written; it returns the Foxglove messages to write beside them."""
 
+    head: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """[m] the driver's head in the car's body frame (the vehicle's parameters, ``VehicleParams.body.head``): the
+    cabin frame sits under it at the centre of gravity's height, so the cabin model is drawn where the driver sits."""
     cabins: dict[str, _Cabin] = field(default_factory=dict)
     last_scene_ns: int = -(1 << 62)
     road_written: bool = False
@@ -276,7 +276,8 @@ class Derive:
                                  quaternion(vs.yaw, vs.pitch, vs.roll)), log_ns)]
         if not c.announced:     # the fixed link, the platform at neutral and the cabin's model, once
             c.announced = True
-            out.append(Derived(topic, "foxglove.FrameTransform", transform(log_ns, ego, cab, DRIVER_POINT), log_ns))
+            at = (self.head[0], self.head[1], 0.0)
+            out.append(Derived(topic, "foxglove.FrameTransform", transform(log_ns, ego, cab, at), log_ns))
             out.extend(self._platform_tf(cabin, c, log_ns))
             out.append(Derived(SCENE_TOPIC, "foxglove.SceneUpdate",
                                {"deletions": [], "entities": cabin_entities(log_ns, cabin)}, log_ns))

@@ -6,7 +6,8 @@ Layout (DESIGN.md):
 * ``minisim/world/<topic>`` — shared by every cabin of one SUMO world;
 * ``minisim/<cabin>/alive/<service>`` — liveliness token of a running service;
 * ``minisim/<cabin>/<service>/status`` — queryable answering with a :class:`~services.common.messages.Status`;
-* ``minisim/<cabin>/<service>/log`` — the service's log records (INFO and above), recorded with the data.
+* ``minisim/<cabin>/<service>/log`` — the service's log records (INFO and above), recorded with the data;
+* ``minisim/<cabin>/<service>/params`` — queryable answering with the service's effective parameters (JSON).
 
 The cabin id defaults to ``cab0``. Cabin and service ids are single key chunks: letters, digits, ``_`` and
 ``-`` only, so they can never inject wildcards or extra chunks.
@@ -96,6 +97,13 @@ class CabinKeys:
 
     def status(self, service: str) -> str:
         return f"{self.prefix}/{check_chunk(service, 'service name')}/status"
+
+    def params(self, service: str) -> str:
+        return f"{self.prefix}/{check_chunk(service, 'service name')}/params"
+
+    @property
+    def all_params(self) -> str:
+        return f"{self.prefix}/*/params"
 
     @property
     def all_status(self) -> str:

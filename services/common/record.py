@@ -61,6 +61,17 @@ class ChannelCount:
     malformed: int = 0
 
 
+def _head_point() -> tuple[float, float, float]:
+    """The driver's head in the car's body frame, from the vehicle's parameters (where the 3D view draws the cabin)."""
+    try:
+        from services.vehicle.model import load_vehicle_params
+
+        x, y, z = load_vehicle_params().body.head
+        return float(x), float(y), float(z)
+    except Exception:           # a recorder on a machine without the vehicle's configuration: the car's centre
+        return 0.0, 0.0, 0.0
+
+
 class McapSink:
     """Write bus samples into an MCAP file (not thread-safe: one writer thread calls it)."""
 
@@ -80,7 +91,7 @@ class McapSink:
         self._last_flush = time.monotonic()
         self._dirty = False
         self.finished = False
-        self.derive = foxglove.Derive() if derive else None
+        self.derive = foxglove.Derive(head=_head_point()) if derive else None
         """With ``derive``: Foxglove's 3D and log channels written beside the data (services.common.foxglove)."""
 
     def _channel(self, key: str, encoding: str) -> int:

@@ -44,7 +44,7 @@ CA_DAYS_MIN = 3650
 
 _C = f"{ROOT}/*"  # the cabin prefix, any cabin: one ACL serves every cabin
 ALL_KEYS = f"{ROOT}/**"
-QUERY_KEYS = (f"{_C}/*/status", WORLD_ROAD)
+QUERY_KEYS = (f"{_C}/*/status", f"{_C}/*/params", WORLD_ROAD)
 """What anybody may query: every status, the road geometry."""
 
 MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
@@ -144,7 +144,7 @@ def acl_config() -> dict[str, object]:
         if puts:
             rules.append(_rule(f"{name}-put", ("put", "delete"), ("ingress",), puts))
             own.append(f"{name}-put")
-        serve = [f"{_C}/{n}/status" for n in ident.nodes] + list(ident.queryables)
+        serve = [f"{_C}/{n}/{q}" for n in ident.nodes for q in ("status", "params")] + list(ident.queryables)
         if serve:
             rules.append(_rule(f"{name}-serve", ("declare_queryable", "reply"), ("ingress",), serve))
             own.append(f"{name}-serve")

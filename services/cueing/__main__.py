@@ -46,6 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tilt = tilt_default(args.condition, args.tilt)
         seat = seat_model(args.condition, args.part, 1.0 / rate, tilt)
         runner = CueingRunner(args.algorithm, limits, 1.0 / rate, tilt=tilt, params_file=args.params, seat=seat)
+        node.params.update(limits=limits, rate_hz=rate, tilt=tilt, algorithm=runner.params)
         return run_node(node, runner, realtime=args.realtime)
 
     return run_service("minisim-cueing", "cueing", parser(), argv, body)

@@ -47,6 +47,11 @@ class CueingRunner:
         self._zv = self._ves.otolith_state()
         self._zs = self._ves.otolith_state()
 
+    @property
+    def params(self) -> Any:
+        """The algorithm's parameters as built (limits, filters, weights, the seat it models)."""
+        return self._p
+
     def feed(self, t: float, ax: float) -> PlatformSetpoint | None:
         """Step as often as ``t`` advanced by whole ``dt`` since the last step; None if not yet one ``dt``."""
         n, t = self._clock.due(t)

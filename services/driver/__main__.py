@@ -53,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise UsageError(f"--perception-coupling must be in [0, 1], got {args.perception_coupling}")
             params = dataclasses.replace(params, perception_coupling=True,
                                          vestibular_weight=args.perception_coupling)
+        node.params["driver"] = params
         replay = None
         if args.source.startswith("replay:"):
             replay = read_replay(args.source.removeprefix("replay:"))

@@ -171,6 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                               heartbeat_ms=args.heartbeat_ms), listeners=listeners)
             try:
                 gw = Gateway(master, limits, gopts, platform)
+                node.params.update(limits=dict(zip(("rail", "seat", "wheel"), limits, strict=True)),
+                                   gateway=gopts, master=master.cfg)
                 node.log.info("gateway on %s: SYNC %g Hz, drives/state %g Hz, axes %s%s", where, args.sync_hz,
                               args.state_rate, ",".join(names),
                               f", haptic wheel loop here ({wheel.steps} controller steps per SYNC)" if wheel else "")

@@ -48,6 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body(a: argparse.Namespace, node: Node) -> int:
         runner = HapticsRunner(params, ramp_rate=a.ramp)
+        node.params["haptics"] = params
         return run_node(node, runner, 1.0 / params.controller.dt, a.stale, a.vehicle_stale)
 
     return run_service(prog, "haptics", parser(prog), argv, body)

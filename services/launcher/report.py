@@ -549,7 +549,8 @@ def _folder_section(out_dir: Path) -> str:
     items = [("up.json", "what ran and the verdict"), ("summary.json", "the figures of this report"),
              ("recording.mcap", "the bus (Foxglove / Lichtblick, minisim replay)"), ("logs", "each service's log"),
              ("sumo", "SUMO's fcd, tripinfo and SSM outputs, the scenario and its network"),
-             ("config", "the configuration the services read"), ("can.blf", "the CAN trace (--can-trace)")]
+             ("config", "the configuration the services read"),
+             ("params", "each service's effective parameters"), ("can.blf", "the CAN trace (--can-trace)")]
     rows = [(f"<a href='{n}'>{n}</a>", d) for n, d in items if (out_dir / n).exists()]
     return "<h2>Run folder</h2>" + _table(rows, ("file", "what")) if rows else ""
 

@@ -18,6 +18,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 import shlex
 import shutil
 import signal
@@ -77,6 +78,7 @@ cueing at normal priority once left a 20 ms gap: a watchdog trip)."""
 NICE_SERVICES = ("drives", "gateway_can", "vehicle", "driver", "cueing", "seat", "haptics", "traffic")
 """Started with ``--nice`` (every service of the cabin; not the recorder, whose ring buffers absorb a wait)."""
 DEFAULT_DURATION_S = 70.0  # the platoon scenario: its lead stops at 59 s
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9_-]+$")   # a service name as a file name
 DEFAULT_SCENARIO = "platoon"
 DEFAULT_ALGORITHM = "classical"
 
@@ -260,7 +262,7 @@ class Supervisor:
         if not self.args.no_record and (only is None or RECORDER.name in only) and RECORDER.name not in skip:
             self.recording = Path(self.args.record) if self.args.record else self.out / "recording.mcap"
             meta = [f"--meta={k}={v}" for k, v in self.what().items()]
-            attach = [f"--attach={self.out / 'config'}", f"--attach={self.out / 'sumo' / 'scenario'}"]
+            attach = [f"--attach={self.out / d}" for d in ("config", "params", "sumo/scenario")]
             argv = [sys.executable, "-m", RECORDER.module, str(self.recording), "--quiet", *meta, *attach, *bus]
             self.children.append(Child(RECORDER.name, argv, logs / "recorder.log"))
         for spec in self.args.service:
@@ -280,6 +282,25 @@ class Supervisor:
         what the run was made of (SUMO's network and outputs are in <out>/sumo, written by the traffic)."""
         shutil.copytree(CONFIG_DIR, self.out / "config", dirs_exist_ok=True,
                         ignore=shutil.ignore_patterns("foxglove"))
+
+    def keep_params(self) -> None:
+        """Each service's effective parameters (its ``<service>/params`` answer: options with their defaults, the
+        parameter sets it built) into <out>/params/<service>.json."""
+        if self.session is None:
+            return
+        folder = self.out / "params"
+        folder.mkdir(parents=True, exist_ok=True)
+        for reply in self.session.get(self.keys.all_params, timeout=2.0):
+            if reply.ok is None:
+                continue
+            parts = str(reply.ok.key_expr).split("/")
+            if len(parts) == 4 and _SAFE_NAME.match(parts[2]):
+                data = reply.ok.payload.to_bytes()
+                try:
+                    doc = json.loads(data)
+                except json.JSONDecodeError:
+                    continue
+                (folder / f"{parts[2]}.json").write_text(json.dumps(doc, indent=2))
 
     def say(self, text: str) -> None:
         self.console.print(text)
@@ -417,6 +438,7 @@ class Supervisor:
         if self.session is None:
             return
         _, statuses, _ = collect(self.session, self.opts.cabin, 1.0)
+        self.keep_params()
         self.first_status = {s.service: s for s in statuses}
         self.last_status = statuses
         self.cpu_first = self._cpu()

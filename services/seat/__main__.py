@@ -43,6 +43,7 @@ def parser(prog: str = "minisim-seat") -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     def body(args: argparse.Namespace, node: Node) -> int:
         p = seat.params_for(args.part, args.condition, 1.0 / args.rate, seat_config=args.config)
+        node.params["seat"] = p
         return run_node(node, SeatRunner(p, args.condition or "full"), realtime=args.realtime)
 
     return run_service("minisim-seat", "seat", parser(), argv, body)

@@ -40,6 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UsageError("--rate and --stale must be positive")
         cabins = [check_chunk(c.strip(), "cabin id") for c in (args.cabins or node.opts.cabin).split(",") if c.strip()]
         sc = load_scenario(args.scenario)
+        node.params["scenario"] = sc
         net = network_path(sc, args.cache)
         check_network(sc, net)
         # SIGTERM/SIGINT end run_node; leaving the block closes SUMO, which completes the --outputs files

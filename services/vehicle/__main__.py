@@ -67,6 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise UsageError(f"--publish-rate must divide --rate ({args.rate:g} Hz), got {args.publish_rate:g}")
         runner = VehicleRunner(load_vehicle_params(args.params), dt=1.0 / args.rate,
                                automatic=args.transmission == "automatic")
+        node.params["vehicle"] = runner.params
         if args.spawn is not None:
             x, y, yaw = args.spawn
         else:

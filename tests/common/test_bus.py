@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from typing import Any
@@ -271,6 +272,26 @@ def test_status_queryable_reports_rates_counts_and_extra(listen_opts: BusOptions
         assert s.cabin == "cab0" and s.extra == {"rms_error": 0.5, "mode": "test"}
         k = next(k for k in s.keys if k.key == node.keys.vehicle_state)
         assert (k.direction, k.count, k.dropped) == ("pub", 7, 0)
+
+
+def test_params_queryable_answers_the_effective_parameters_as_json(listen_opts: BusOptions,
+                                                                   connect_opts: BusOptions) -> None:
+    import numpy as np
+
+    from services.cueing.base import MotionLimits
+
+    with Node("cueing", listen_opts) as node, Node("probe", connect_opts) as probe:
+        node.params.update(limits=MotionLimits(position_m=0.5), gains=np.array([0.6, 2.5]), nan=float("nan"))
+        doc: dict[str, Any] = {}
+        deadline = time.monotonic() + WAIT
+        while not doc and time.monotonic() < deadline:   # routes may need a moment after open
+            for reply in probe.session.get(node.keys.all_params, timeout=1.0):
+                if reply.ok is not None and str(reply.ok.key_expr) == node.keys.params("cueing"):
+                    doc = json.loads(reply.ok.payload.to_bytes())
+        assert doc["service"] == "cueing" and doc["cabin"] == "cab0"
+        p = doc["params"]
+        assert p["limits"]["position_m"] == 0.5 and p["limits"]["velocity_mps"] == MotionLimits().velocity_mps
+        assert p["gains"] == [0.6, 2.5] and p["nan"] == "nan"         # numpy as lists, JSON has no NaN
 
 
 def test_liveliness_token_appears_and_disappears(listen_opts: BusOptions, connect_opts: BusOptions) -> None:

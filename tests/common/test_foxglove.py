@@ -53,7 +53,7 @@ def _drive(d: foxglove.Derive, seconds: float = 1.0, drives: bool = True) -> lis
 
 
 def test_the_cabin_chain_of_frames_at_50_hz() -> None:
-    out = _drive(foxglove.Derive())
+    out = _drive(foxglove.Derive(head=(-0.25, 0.37, 0.62)))
     tf = [m.message for m in out if m.topic == "viz/cab0/tf"]
     by_child: dict[str, list[dict[str, Any]]] = {}
     for m in tf:
@@ -61,7 +61,8 @@ def test_the_cabin_chain_of_frames_at_50_hz() -> None:
     assert {c: by_child[c][0]["parent_frame_id"] for c in by_child} == {
         "cab0/ego": "world", "cab0/cabin": "cab0/ego", "cab0/rail": "cab0/cabin", "cab0/seat": "cab0/rail"}
     assert len(by_child["cab0/ego"]) == 50                       # 1 s of 250 Hz decimated to 50 Hz
-    assert len(by_child["cab0/cabin"]) == 1                      # the fixed link, once
+    assert len(by_child["cab0/cabin"]) == 1                      # the fixed link, once: under the driver's head
+    assert by_child["cab0/cabin"][0]["translation"] == {"x": -0.25, "y": 0.37, "z": 0.0}
     last = by_child["cab0/ego"][-1]
     assert last["translation"]["x"] == pytest.approx(10 + 5 * 0.98, abs=1e-9)
     assert _rotate(last["rotation"], (1, 0, 0)) == pytest.approx((math.cos(0.5), math.sin(0.5), 0))

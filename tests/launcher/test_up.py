@@ -93,6 +93,13 @@ def _the_run_folder_holds_what_made_the_run(out: Path, report: dict[str, object]
     assert isinstance(build, dict) and build["version"] and len(build["commit"]) == 40   # a git checkout
     for f in ("gateway.toml", "platform.toml", "cabin.dbc", "drives/rail.eds", "scenarios/platoon.toml"):
         assert (out / "config" / f).is_file(), f
+    # each service's effective parameters, as it built them
+    params = {p.stem: json.loads(p.read_text()) for p in (out / "params").glob("*.json")}
+    assert {"vehicle", "cueing", "seat", "driver", "traffic", "gateway_can", "probe"} <= set(params)
+    cue = params["cueing"]["params"]
+    assert cue["options"]["algorithm"] == "classical" and cue["limits"]["position_m"] == 0.55 and "algorithm" in cue
+    assert params["gateway_can"]["params"]["limits"]["rail"]["soft_max"] == 0.55
+    assert params["vehicle"]["params"]["vehicle"]["body"]["mass"] > 500
     # SUMO's own outputs, complete XML after the traffic's normal stop, and the network it loaded
     fcd = ET.parse(out / "sumo" / "fcd.xml").getroot()
     assert len(fcd.findall("timestep")) > 100 and fcd.find("timestep/vehicle") is not None
@@ -111,7 +118,8 @@ def _the_run_folder_holds_what_made_the_run(out: Path, report: dict[str, object]
     assert (meta["scenario"], meta["condition"], meta["algorithm"], meta["cabin"]) == \
         ("platoon", "full", "classical", "cab0")
     assert meta["version"] == build["version"] and meta["commit"] == build["commit"]
-    assert {"config/gateway.toml", "config/cabin.dbc", "config/drives/rail.eds", f"scenario/{net.name}"} <= attached
+    assert {"config/gateway.toml", "config/cabin.dbc", "config/drives/rail.eds", f"scenario/{net.name}",
+            "params/cueing.json"} <= attached
     # Foxglove's channels beside the data: the cabin's frames, the scene, and the services' log records
     topics: dict[str, int] = {}
     for r in read_messages(out / "recording.mcap", allow_truncated=False):
@@ -141,6 +149,11 @@ def test_a_drive_whose_emulator_stalls_for_half_a_second_faults_parks_at_neutral
     # the gateway reached running (a watchdog trip on the streams' start-up jitter may have put it in hold since,
     # which the stall's fault overrides all the same), and is not already in fault
     started = ("cabin ready: gateway running", "cabin not ready: gateway hold", "cabin not ready: gateway neutral")
+    if drives_pid is not None and ready.startswith("cabin not ready: gateway fault (") and "heartbeat lost" in ready:
+        # the emulator in its own process on two loaded CPUs sometimes stalls ~100 ms by itself while the gateway
+        # boots it (its log: "heartbeat thread woke 103 ms late"): what an operator does then, before the test's
+        # own stall — the claim below is about that one
+        ready = _reset_until_running(ep, ready)
     if drives_pid is None or not ready.startswith(started):
         p.end()
         raise AssertionError("".join(seen) + p.p.stderr.read() if p.p.stderr else "")
@@ -160,6 +173,25 @@ def test_a_drive_whose_emulator_stalls_for_half_a_second_faults_parks_at_neutral
     assert "heartbeat lost" in err.splitlines()[-1]                    # the one-line reason
     page = (out / "report.html").read_text()
     assert "The drive did not work" in page and "heartbeat lost" in page
+
+
+def _reset_until_running(ep: str, ready: str) -> str:
+    """``minisim gateway_can command reset`` (the operator's), then wait for the gateway's status to say running;
+    returns a 'cabin ready' line if it does, else ``ready`` unchanged."""
+    from services.common.bus import BusOptions, Node, query_status
+    from services.common.messages import Status
+
+    r = subprocess.run(minisim_cmd("gateway_can", "command", "reset", "--connect", ep, "--timeout", "20"),
+                       capture_output=True, text=True, timeout=60, env=child_env(), cwd=ROOT)
+    if r.returncode != 0:
+        return ready
+    with Node("watch", BusOptions(connect=(ep,))) as node:
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            for s in query_status(node.session, node.keys.status("gateway_can"), timeout=1.0):
+                if isinstance(s, Status) and s.extra.get("mode") == "running":
+                    return "cabin ready: gateway running (after an operator reset)"
+    return ready
 
 
 def test_a_service_that_fails_to_start_makes_up_fail_and_name_it(tmp_path: Path) -> None:
