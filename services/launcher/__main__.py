@@ -32,7 +32,7 @@ SERVICE_TOOLS: dict[str, str] = {
     "seat": "services.seat.cli",
     "haptics": "services.haptics.cli",
     "gateway_can": "services.gateway_can.cli",
-    "experiment": "services.launcher.experiment",
+    "experiment": "services.experiment.cli",
 }
 
 

@@ -69,7 +69,7 @@ from services.launcher.registry import RECORDER, SERVICES, ServiceSpec
 from services.launcher.report import write_report
 from services.launcher.status import collect, status_table
 from services.launcher.verdict import Drive, cpu_seconds, judge
-from services.traffic.scenario import load_scenario
+from services.traffic.scenario import scenario_option
 
 REALTIME_SERVICES = ("drives", "gateway_can", "vehicle", "cueing", "seat")
 """The threads that keep the cabin's deadlines: the SYNC (with the emulated drives and the wheel loop in it), the
@@ -145,7 +145,8 @@ def up_parser(prog: str = "minisim up") -> Parser:
                    help="do not host a router (one runs elsewhere: give --connect)")
     p.add_argument("--no-live", action="store_true", help="no live table, print events as lines")
     run = p.add_argument_group("what is driven (recorded in up.json and the recording's metadata)")
-    run.add_argument("--scenario", default=DEFAULT_SCENARIO, help=f"traffic scenario ({DEFAULT_SCENARIO})")
+    run.add_argument("--scenario", type=scenario_option, default=DEFAULT_SCENARIO,
+                     help=f"traffic scenario ({DEFAULT_SCENARIO})")
     run.add_argument("--condition", default=None,
                      help="motion condition of config/conditions.toml for cueing and seat (default: full)")
     run.add_argument("--algorithm", default=DEFAULT_ALGORITHM, choices=ALGORITHMS,
@@ -643,10 +644,6 @@ def up_main(argv: Sequence[str] | None = None, prog: str = "minisim up") -> int:
             raise UsageError(f"--nice must be -20..19, got {args.nice}")
         if args.duration < 0:
             raise UsageError(f"--duration must be >= 0, got {args.duration}")
-        try:
-            load_scenario(args.scenario)
-        except (OSError, ValueError) as exc:
-            raise UsageError(f"--scenario {args.scenario}: {exc}") from None
         if args.condition is not None and args.condition not in load_conditions():
             raise UsageError(f"unknown --condition {args.condition!r} (known: {', '.join(load_conditions())})")
         if args.router_listen is None:

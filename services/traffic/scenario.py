@@ -319,6 +319,17 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return replace(sc, source=str(path.resolve()))
 
 
+def scenario_option(value: str) -> str:
+    """``--scenario`` as a CLI option (argparse ``type``): a name or path that loads, else the reason in one line."""
+    import argparse
+
+    try:
+        load_scenario(value)
+    except (OSError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
+
+
 def platoon_positions(sc: Scenario) -> list[float]:
     """Front-bumper lane positions [m] of ``lead_0`` (head) … ``lead_{count-1}`` (just ahead of the ego)."""
     p = sc.platoon

@@ -1,0 +1,1 @@
+"""The paper's experiment (§IV): studies, participants, conditions in a balanced order, and their results."""
