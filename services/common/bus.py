@@ -518,7 +518,6 @@ class _BusLogHandler(logging.Handler):
             self._inside.on = False
 
 
-
 class Node:
     """One service on the bus: session, typed endpoints, liveliness token and status queryable."""
 
@@ -642,6 +641,8 @@ class Node:
                 extra = {"status_extra_error": str(exc)}
             # JSON has no NaN/inf: say them as text rather than make the whole reply undecodable
             extra = {k: (repr(v) if isinstance(v, float) and not math.isfinite(v) else v) for k, v in extra.items()}
+        if self._log_handler.dropped:
+            extra["log_records_dropped"] = self._log_handler.dropped     # beyond LOG_RATE, or a failed publish
         loop_stats: LoopStats | None = self.loop.stats() if self.loop is not None else None
         last = self.last_error or next((c.last_error for c in self._counters if c.last_error), "")
         return Status(

@@ -61,22 +61,11 @@ class ChannelCount:
     malformed: int = 0
 
 
-def _head_point() -> tuple[float, float, float]:
-    """The driver's head in the car's body frame, from the vehicle's parameters (where the 3D view draws the cabin)."""
-    try:
-        from services.vehicle.model import load_vehicle_params
-
-        x, y, z = load_vehicle_params().body.head
-        return float(x), float(y), float(z)
-    except Exception:           # a recorder on a machine without the vehicle's configuration: the car's centre
-        return 0.0, 0.0, 0.0
-
-
 class McapSink:
     """Write bus samples into an MCAP file (not thread-safe: one writer thread calls it)."""
 
     def __init__(self, out: str | Path | IO[bytes], *, flush_s: float = 0.25, chunk_size: int = 256 * 1024,
-                 metadata: dict[str, str] | None = None, derive: bool = False) -> None:
+                 metadata: dict[str, str] | None = None, derive: foxglove.Derive | None = None) -> None:
         self._own = not hasattr(out, "write")
         self._fh: IO[bytes] = open(out, "wb") if self._own else out  # type: ignore[arg-type, assignment]  # noqa: SIM115
         self._writer = Writer(self._fh, chunk_size=chunk_size, compression=_compression())
@@ -91,8 +80,8 @@ class McapSink:
         self._last_flush = time.monotonic()
         self._dirty = False
         self.finished = False
-        self.derive = foxglove.Derive(head=_head_point()) if derive else None
-        """With ``derive``: Foxglove's 3D and log channels written beside the data (services.common.foxglove)."""
+        self.derive = derive
+        """With it, Foxglove's 3D and log channels are written beside the data (services.common.foxglove)."""
 
     def _channel(self, key: str, encoding: str) -> int:
         cid = self._channels.get(key)
@@ -172,9 +161,6 @@ class McapSink:
         self._writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media_type, data=data)
         self._dirty = True
 
-    def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        self._writer.add_metadata(name, data)
-        self._dirty = True
 
     def maybe_flush(self, now: float | None = None) -> None:
         """Close the open chunk and flush it to the OS if ``flush_s`` has passed since the last flush."""

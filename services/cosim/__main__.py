@@ -90,7 +90,7 @@ def _run(args: argparse.Namespace, prog: str) -> int:
         cabin = Cabin(o)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    sink = McapSink(out, metadata=meta, derive=True)
+    sink = McapSink(out, metadata=meta, derive=cabin.viz())
     cabin.sink = sink
     handler = cabin.log_handler()
     logging.getLogger().addHandler(handler)

@@ -32,7 +32,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from services.common import messages, rates
+from services.common import foxglove, messages, rates
 from services.common.keys import WORLD_ROAD, WORLD_TRAFFIC, CabinKeys
 from services.common.messages import (
     DriverInput,
@@ -299,6 +299,11 @@ class Cabin:
                 self._emit(keys.haptics_torque, self.wheel.last)
 
     # --- the run ---
+
+    def viz(self) -> foxglove.Derive:
+        """The Foxglove channels of this cabin's recording, the cabin model under its car's driver's head."""
+        x, y, z = self.vehicle.params.body.head
+        return foxglove.Derive(head=(float(x), float(y), float(z)))
 
     def log_handler(self) -> logging.Handler:
         """Writes the run's log records (INFO and above) into the recording as the live services publish theirs:

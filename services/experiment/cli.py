@@ -3,6 +3,8 @@
     minisim experiment new STUDY [--scenario platoon] [--conditions W-Off,L-Off,S-Off,W-On,L-On,S-On]
                                  [--participants N] [--seed S]
 
+    minisim experiment report STUDY
+
 ``new`` creates the study folder (``study.json``, ``study.db``) with the condition order of every participant from
 a Williams balanced Latin square (services.experiment.design) and prints it.
 """
@@ -66,7 +68,27 @@ def new_main(argv: Sequence[str] | None, prog: str) -> int:
     return run_cli(prog, body)
 
 
-SUBCOMMANDS = {"new": new_main}
+def report_main(argv: Sequence[str] | None, prog: str) -> int:
+    p = Parser(prog=prog, description="The study's results: results.csv, experiment.json and experiment.html (per "
+               "condition HT, VARdec, min TTC, rank; Friedman, Kendall's W, Wilcoxon–Holm; per MDBQ group).")
+    p.add_argument("study", metavar="STUDY")
+    args = parse(p, argv)
+
+    def body() -> int:
+        from services.experiment import report
+
+        try:
+            with Study.open(Path(args.study)) as st:
+                paths = report.write(st)
+        except StudyError as exc:
+            raise UsageError(str(exc)) from None
+        print("\n".join(f"wrote {p}" for p in paths))
+        return 0
+
+    return run_cli(prog, body)
+
+
+SUBCOMMANDS = {"new": new_main, "report": report_main}
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "minisim experiment") -> int:

@@ -1,8 +1,9 @@
 """A study on disk: ``STUDY/study.json`` (what it is) and ``STUDY/study.db`` (SQLite: who, what was run, what they
 answered, what was measured).
 
-Every write is one transaction (``with db:``) in a database in WAL mode with ``synchronous=FULL``: a process killed
-at any point leaves the last committed state, never half an answer or a run marked done without its metrics.
+Every write is one transaction (``with db:``) in a database in WAL mode: a process killed at any point leaves the
+last committed state, never half an answer or a run marked done without its metrics. ``synchronous=NORMAL`` (SQLite's
+advice for WAL): a commit survives the process's death; only a power cut may lose the last ones, never corrupt it.
 """
 
 from __future__ import annotations
@@ -56,6 +57,9 @@ CREATE TABLE IF NOT EXISTS metrics (
 """
 
 
+MDBQ_GROUPS = ("prudent", "normal", "aggressive")
+
+
 class StudyError(ValueError):
     """A study that cannot be created or opened; the text says why."""
 
@@ -65,10 +69,10 @@ def _now() -> str:
 
 
 def connect(path: Path) -> sqlite3.Connection:
-    """The study's database, durable: WAL journal, every commit synced, foreign keys enforced."""
+    """The study's database: WAL journal (see the module docstring), foreign keys enforced."""
     db = sqlite3.connect(path, timeout=30.0)
     db.execute("PRAGMA journal_mode=WAL")
-    db.execute("PRAGMA synchronous=FULL")
+    db.execute("PRAGMA synchronous=NORMAL")
     db.execute("PRAGMA foreign_keys=ON")
     return db
 
@@ -187,6 +191,14 @@ class Study:
             self.db.execute("DELETE FROM metrics WHERE run_id = ?", (rid,))
             self.db.executemany("INSERT INTO metrics VALUES (?, ?, ?)",
                                 [(rid, k, v) for k, v in sorted(metrics.items())])
+
+    def set_group(self, code: str, group: str) -> None:
+        """The participant's MDBQ group ('prudent', 'normal', 'aggressive'), once scored."""
+        if group not in MDBQ_GROUPS:
+            raise StudyError(f"unknown MDBQ group {group!r} (known: {', '.join(MDBQ_GROUPS)})")
+        pid = self._pid(code)
+        with self.db:
+            self.db.execute("UPDATE participants SET mdbq_group = ? WHERE id = ?", (group, pid))
 
     def start_run(self, code: str, condition: str) -> None:
         pid = self._pid(code)

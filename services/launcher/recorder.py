@@ -14,7 +14,7 @@ import zenoh
 from rich.console import Console
 from rich.table import Table
 
-from services.common import keys
+from services.common import foxglove, keys
 from services.common.build import build_info
 from services.common.bus import Node, query_one
 from services.common.cli import (
@@ -83,7 +83,8 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
             extra[k] = v
         meta = {"cabin": opts.cabin, "keys": args.keys, "host": socket.gethostname(),
                 "started_ns": str(time.time_ns()), "command": " ".join(sys.argv), **build_info(), **extra}
-        sink = McapSink(fh, flush_s=args.flush, metadata=meta, derive=not args.no_viz)
+        sink = McapSink(fh, flush_s=args.flush, metadata=meta,
+                        derive=None if args.no_viz else foxglove.Derive(head=_head_point()))
         rec = Recorder(node.session, args.keys, sink)
         if zenoh.KeyExpr(args.keys).intersects(zenoh.KeyExpr(keys.WORLD_ROAD)):
             threading.Thread(target=_record_road, args=(node, rec), name="road", daemon=True).start()
@@ -103,6 +104,18 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
         return 0
 
     return run_cli(prog, body)
+
+
+def _head_point() -> tuple[float, float, float]:
+    """The driver's head in the car's body frame, from the vehicle's parameters (where the 3D view draws the cabin)."""
+    try:
+        from services.vehicle.model import load_vehicle_params
+
+        x, y, z = load_vehicle_params().body.head
+        return float(x), float(y), float(z)
+    except Exception:           # a recorder on a machine without the vehicle's configuration: the car's centre
+        log.warning("no vehicle parameters here: the 3D view draws the cabin at the car's centre")
+        return 0.0, 0.0, 0.0
 
 
 def _attach(sink: McapSink, paths: list[str]) -> None:

@@ -147,7 +147,7 @@ def test_our_foxglove_schemas_open_in_the_viewers_and_describe_what_we_write(nam
 
 def test_the_recording_carries_the_derived_channels(tmp_path: Path) -> None:
     path = tmp_path / "r.mcap"
-    sink = McapSink(path, derive=True)
+    sink = McapSink(path, derive=foxglove.Derive())
     for i in range(50):
         sink.write(K.vehicle_state, encode(messages.VehicleState(t=i / 250, stamp_ns=i * 4 * MS)), "application/json",
                    i * 4 * MS)
