@@ -148,9 +148,9 @@ def road_entities(ns: int, road: messages.RoadGeometry) -> list[dict[str, Any]]:
     """Each lane as a grey band its width wide, with a thin white centre line."""
     out = []
     for lane in road.lanes:
+        if len(lane.xs) != len(lane.ys) or len(lane.xs) < 2:
+            continue            # a malformed lane (its coordinates do not pair up) or a point: nothing to draw
         pts = [{"x": x, "y": y, "z": 0.0} for x, y in zip(lane.xs, lane.ys, strict=True)]
-        if len(pts) < 2:
-            continue
         band = {"type": 0, "pose": _pose(), "thickness": lane.width, "scale_invariant": False, "points": pts,
                 "color": _color(0.35, 0.35, 0.38), "colors": [], "indices": []}
         mark = {**band, "thickness": 0.12, "color": _color(0.9, 0.9, 0.9),

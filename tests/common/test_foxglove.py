@@ -94,10 +94,11 @@ def _traffic(ns: int, brake: bool = False) -> bytes:
 def test_traffic_and_road_become_scene_entities() -> None:
     d = foxglove.Derive()
     road = messages.RoadGeometry(lanes=[messages.LaneShape(id="A_0", width=3.2, xs=[0.0, 100.0], ys=[0.0, 0.0]),
-                                        messages.LaneShape(id="A_1", width=3.5, xs=[0.0], ys=[3.2])])
+                                        messages.LaneShape(id="A_1", width=3.5, xs=[0.0], ys=[3.2]),
+                                        messages.LaneShape(id="A_2", xs=[0.0, 1.0, 2.0], ys=[3.2, 3.2])])
     (r,) = d.feed(WORLD_ROAD, encode(road), 0)
     assert d.feed(WORLD_ROAD, encode(road), 1) == []              # written once
-    (lane,) = r.message["entities"]                               # a lane of one point has no line
+    (lane,) = r.message["entities"]                # a lane of one point, or with unpaired coordinates, has no line
     assert lane["id"] == "lane/A_0" and lane["lines"][0]["thickness"] == 3.2 and lane["lifetime"] == {"sec": 0,
                                                                                                     "nsec": 0}
     scenes = [m for i in range(100) for m in d.feed(WORLD_TRAFFIC, _traffic(i * 10 * MS, brake=i > 50), i * 10 * MS)]
