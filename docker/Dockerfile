@@ -32,13 +32,17 @@ COPY README.md ./
 COPY config ./config
 COPY services ./services
 RUN pip install --no-deps -e .
+# The compiled kernels (services/common/jit.py) once, at build, into a cache the service user owns (below): a
+# container's services load them at start instead of compiling them.
+ENV NUMBA_CACHE_DIR=/opt/minisim/numba-cache
+RUN python -c "import services.drives.emulator"
 COPY --from=page /web/dist /opt/minisim/page
 
 # Not root: a user of its own with a fixed uid (a folder bind-mounted from the host must be writable by 10001),
 # owning /data. A new volume mounted on /data/run or /data/certs starts as a copy of that folder, owner included.
 RUN useradd --uid 10001 --user-group --no-create-home --home-dir /data --shell /usr/sbin/nologin minisim \
  && mkdir -p /data/run /data/certs \
- && chown -R 10001:10001 /data
+ && chown -R 10001:10001 /data /opt/minisim/numba-cache
 USER 10001:10001
 WORKDIR /data
 CMD ["minisim", "--help"]

@@ -68,7 +68,9 @@ from typing import NamedTuple
 
 import numpy as np
 from canopen import objectdictionary as cod
+from numpy.typing import NDArray
 
+from services.common.jit import kernel
 from services.drives import cia402
 from services.drives import objects as ob
 from services.drives.cia402 import State
@@ -180,6 +182,7 @@ class DriveAxis:
         self._rng = np.random.default_rng([seed, self.node_id])
         self._noise = self._rng.standard_normal(_NOISE_BLOCK)
         self._ni = 0
+        self._vpar = np.zeros(VP_SIZE)
         self.state: PlantState = plant.initial_state(plant_params, position, plant.holding_current(plant_params,
                                                                                                      position))
         self.machine = cia402.initial()
@@ -449,7 +452,7 @@ class DriveAxis:
 
     def _gauss(self) -> float:
         i = self._ni
-        if i >= _NOISE_BLOCK:
+        if i >= len(self._noise):
             self._noise = self._rng.standard_normal(_NOISE_BLOCK)
             i = 0
         self._ni = i + 1
@@ -520,30 +523,35 @@ class DriveAxis:
             else:
                 self._fe_cycles = 0
 
-    def _plant(self, st: PlantState, demand: float, h: float, rail_accel: float) -> PlantState:
-        return plant.step(st, demand, h, self.p, self.hand_torque if isinstance(self.p, WheelParams) else 0.0,
-                          self.ep.plant_substeps, rail_accel)
+    def _vp(self) -> NDArray[np.float64]:
+        """The velocity loop's parameters for :func:`_velocity_step`, the wheel's hand torque as its load."""
+        vp = self._vpar
+        ep = self.ep
+        vp[0], vp[1], vp[2] = ep.velocity_bandwidth, ep.velocity_integral, ep.tach_sigma
+        vp[3], vp[4], vp[5] = self.inertia, self.max_torque, self.p.k_t
+        vp[6] = self.hand_torque if isinstance(self.p, WheelParams) else 0.0
+        return vp
+
+    def _draws(self, n: int) -> tuple[NDArray[np.float64], int]:
+        """The noise buffer and the index of its next draw, with ``n`` draws left in it: the same sequence as
+        :meth:`_gauss`, block after block of the generator."""
+        i = self._ni
+        if i + n > len(self._noise):
+            self._noise = np.concatenate((self._noise[i:], self._rng.standard_normal(max(_NOISE_BLOCK, n))))
+            i = self._ni = 0
+        return self._noise, i
 
     def _velocity_loop(self, st: PlantState, v_ref: float, h: float, rail_accel: float) -> PlantState:
-        ep = self.ep
-        wv = ep.velocity_bandwidth
-        err = v_ref - (st.velocity + ep.tach_sigma * self._gauss())
-        a = wv * (err + self._integ)
-        tau = self.inertia * a
-        tmax = self.max_torque
-        if tau > tmax:
-            tau = tmax
-            self._limited = True
-            if err < 0.0:
-                self._integ += ep.velocity_integral * err * h
-        elif tau < -tmax:
-            tau = -tmax
-            self._limited = True
-            if err > 0.0:
-                self._integ += ep.velocity_integral * err * h
-        else:
-            self._integ += ep.velocity_integral * err * h
-        return self._plant(st, tau / self.p.k_t, h, rail_accel)
+        noise, i = self._draws(1)
+        x = plant.to_array(st)
+        self._integ, limited = _velocity_step(x, v_ref, noise[i], h, self.ep.plant_substeps, self._k(h),
+                                              self._vp(), self._integ, rail_accel)
+        self._ni = i + 1
+        self._limited = self._limited or limited
+        return plant.from_array(x)
+
+    def _k(self, h: float) -> NDArray[np.float64]:
+        return plant._coefficients(self.p, h, self.ep.plant_substeps)
 
     def _csp(self, st: PlantState, n: int, h: float, rail_accel: float) -> tuple[PlantState, bool]:
         q = self.q
@@ -557,30 +565,25 @@ class DriveAxis:
         x0 = self._x_prev
         ip = self.ip_period                 # 0x60C2: the target is reached this long after the SYNC
         ratio = self.dt / ip
-        v_ff = (x1 - x0) / ip
-        kp = self.ep.position_gain
-        hit = False
-        for j in range(1, n + 1):
-            frac = j / n * ratio
-            x_ref = x0 + (x1 - x0) * min(frac, 1.0)
-            x_enc = round(st.position / q) * q
-            v = v_ff if frac <= 1.0 + 1e-9 else 0.0
-            st = self._velocity_loop(st, v + kp * (x_ref - x_enc), h, rail_accel)
-            hit = hit or st.end_stop
+        noise, i = self._draws(n)
+        x = plant.to_array(st)
+        self._integ, hit, limited = _csp_steps(x, noise, i, n, h, self.ep.plant_substeps, self._k(h), self._vp(),
+                                               self._integ, rail_accel, x0, x1, ratio, (x1 - x0) / ip, q,
+                                               self.ep.position_gain)
+        self._ni = i + n
+        self._limited = self._limited or limited
         # the interpolator's reference at the SYNC: the target when 0x60C2 ≤ 0x1006, else part of the way to it
         self._x_prev = x1 if ratio >= 1.0 else x0 + (x1 - x0) * ratio
-        return st, hit
+        return plant.from_array(x), hit
 
     def _cst(self, st: PlantState, n: int, h: float, torque: float, rail_accel: float) -> tuple[PlantState, bool]:
         tmax = self.max_torque
         if torque > tmax or torque < -tmax:
             torque = tmax if torque > 0 else -tmax
             self._limited = True
-        hit = False
-        for _ in range(n):
-            st = self._plant(st, torque / self.p.k_t, h, rail_accel)
-            hit = hit or st.end_stop
-        return st, hit
+        x = plant.to_array(st)
+        hit = _cst_steps(x, n, h, self.ep.plant_substeps, self._k(h), torque / self.p.k_t, self._vp()[6], rail_accel)
+        return plant.from_array(x), hit
 
     def _free(self, st: PlantState, n: int, h: float, rail_accel: float) -> tuple[PlantState, bool]:
         return self._cst(st, n, h, 0.0, rail_accel)
@@ -626,6 +629,73 @@ class DriveAxis:
     def position(self) -> float:
         """Measured position [SI] (encoder)."""
         return self.position_actual * self.q
+
+
+# --- the compiled loops of a SYNC period (services/common/jit.py) ------------------------------------------------
+
+VP_SIZE = 7
+"""The velocity loop's parameters: bandwidth [1/s], integral gain [1/s], tach noise σ [SI/s], inertia [SI],
+torque limit [N·m], k_t [N·m/A], load (the wheel's hand torque [N·m])."""
+
+
+@kernel("Tuple((float64, boolean))(float64[::1], float64, float64, float64, int64, float64[::1], float64[::1], "
+        "float64, float64)")
+def _velocity_step(x: NDArray[np.float64], v_ref: float, noise: float, h: float, substeps: int,
+                   k: NDArray[np.float64], vp: NDArray[np.float64], integ: float,
+                   rail_accel: float) -> tuple[float, bool]:
+    """One velocity-loop update (PI with a tach of noise σ·``noise``, torque limit with conditional integration)
+    and the plant over ``h``; returns the new integral and whether the torque was limited."""
+    wv, ki, sigma, inertia, tmax, kt, load = vp[0], vp[1], vp[2], vp[3], vp[4], vp[5], vp[6]
+    err = v_ref - (x[1] + sigma * noise)
+    tau = inertia * (wv * (err + integ))
+    limited = False
+    if tau > tmax:
+        tau = tmax
+        limited = True
+        if err < 0.0:
+            integ += ki * err * h
+    elif tau < -tmax:
+        tau = -tmax
+        limited = True
+        if err > 0.0:
+            integ += ki * err * h
+    else:
+        integ += ki * err * h
+    plant.advance_current(x, tau / kt, h, substeps, k, load, rail_accel)
+    return integ, limited
+
+
+@kernel("Tuple((float64, boolean, boolean))(float64[::1], float64[::1], int64, int64, float64, int64, "
+        "float64[::1], float64[::1], float64, float64, float64, float64, float64, float64, float64, float64)")
+def _csp_steps(x: NDArray[np.float64], noise: NDArray[np.float64], i: int, n: int, h: float, substeps: int,
+               k: NDArray[np.float64], vp: NDArray[np.float64], integ: float, rail_accel: float, x0: float,
+               x1: float, ratio: float, v_ff: float, q: float, kp: float) -> tuple[float, bool, bool]:
+    """CSP over one SYNC: ``n`` control steps interpolating from ``x0`` to ``x1`` (reached at ``ratio`` of the
+    period ≥ 1: 0x60C2), velocity feed-forward ``v_ff`` and the position gain ``kp`` on the encoder's position
+    (resolution ``q``); draws ``noise[i:i+n]``. Returns the integral, end stop touched, torque limited."""
+    hit = False
+    limited = False
+    for j in range(1, n + 1):
+        frac = j / n * ratio
+        x_ref = x0 + (x1 - x0) * min(frac, 1.0)
+        x_enc = np.rint(x[0] / q) * q
+        v = v_ff if frac <= 1.0 + 1e-9 else 0.0
+        integ, lim = _velocity_step(x, v + kp * (x_ref - x_enc), noise[i + j - 1], h, substeps, k, vp, integ,
+                                    rail_accel)
+        limited = limited or lim
+        hit = hit or x[6] != 0.0
+    return integ, hit, limited
+
+
+@kernel("boolean(float64[::1], int64, float64, int64, float64[::1], float64, float64, float64)")
+def _cst_steps(x: NDArray[np.float64], n: int, h: float, substeps: int, k: NDArray[np.float64], current: float,
+               load: float, rail_accel: float) -> bool:
+    """``n`` control steps with the current demand ``current`` [A]; returns whether an end stop was touched."""
+    hit = False
+    for _ in range(n):
+        plant.advance_current(x, current, h, substeps, k, load, rail_accel)
+        hit = hit or x[6] != 0.0
+    return hit
 
 
 def with_params(axis: str, **changes: float | int | bool) -> EmulatorParams:

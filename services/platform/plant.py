@@ -105,6 +105,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from services.common.jit import kernel
 from services.common.params import CONFIG_DIR, load_params
 
 __all__ = [
@@ -364,7 +365,7 @@ def rail_transfer_function(p: RailParams) -> tuple[list[float], list[float]]:
 # --- integrator -------------------------------------------------------------------------------------------------
 
 # per (params, dt, substeps): (params, coefficients) — the params object is kept so its id cannot be reused
-_CACHE: dict[tuple[int, float, int], tuple[PlantParams, tuple[float, ...]]] = {}
+_CACHE: dict[tuple[int, float, int], tuple[PlantParams, NDArray[np.float64]]] = {}
 
 
 def _zoh(p: PlantParams, h: float) -> list[float]:
@@ -383,7 +384,7 @@ def _zoh(p: PlantParams, h: float) -> list[float]:
     return [float(e[r, c]) for r in range(3) for c in (0, 1, 3, 4)]
 
 
-def _coefficients(p: PlantParams, dt: float, substeps: int) -> tuple[float, ...]:
+def _coefficients(p: PlantParams, dt: float, substeps: int) -> NDArray[np.float64]:
     key = (id(p), dt, substeps)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is p:
@@ -417,28 +418,38 @@ def _coefficients(p: PlantParams, dt: float, substeps: int) -> tuple[float, ...]
         hard, ks, cs, coulomb = 0.0, p.stop_stiffness, p.stop_damping, p.coulomb
     else:
         hard, ks, cs, coulomb = 1.0, 0.0, 0.0, p.coulomb
-    coef = (kp, kih, p.bus_voltage, p.emf if p.emf_feedforward else 0.0, ic, ipk, ic * ic, h / budget,
-            1.0 + FOLDBACK_BAND, (ipk * ipk - ic * ic) / math.sqrt(FOLDBACK_BAND), coulomb, 1.0 / p.velocity_epsilon,
-            p.load_gain, grav, coup, phase, p.end_stop, hard, ks, cs, p.k_t, p.R, *phi)
+    coef = np.array((kp, kih, p.bus_voltage, p.emf if p.emf_feedforward else 0.0, ic, ipk, ic * ic, h / budget,
+                     1.0 + FOLDBACK_BAND, (ipk * ipk - ic * ic) / math.sqrt(FOLDBACK_BAND), coulomb,
+                     1.0 / p.velocity_epsilon, p.load_gain, grav, coup, phase, p.end_stop, hard, ks, cs, p.k_t, p.R,
+                     *phi), dtype=np.float64)
     if len(_CACHE) > 64:
         _CACHE.clear()
     _CACHE[key] = (p, coef)
     return coef
 
 
-def _advance(s: PlantState, demand: float, dt: float, n: int, k: tuple[float, ...], load: float,
-             rail_accel: float, voltage: float | None) -> PlantState:
-    """n substeps; ``voltage`` None = closed current loop, else that armature voltage open loop (no limits)."""
-    (kp, kih, vbus, kff, ic, ipk, ic2, dth, band_end, slope, coulomb, inv_eps, load_gain,
-     grav, coup, phase, qmax, hard, ks, cs, kt, res,
-     aii, aiv, biu, bit, avi, avv, bvu, bvt, aqi, aqv, bqu, bqt) = k
-    q, v, i, z, th = s.position, s.velocity, s.current, s.integrator, s.i2t
+STATE_SIZE = 9
+"""A plant state as the kernels hold it: the fields of :class:`PlantState` in order, end_stop 0.0/1.0."""
+
+
+@kernel("void(float64[::1], float64, float64, int64, float64[::1], float64, float64, boolean, float64)")
+def advance(x: NDArray[np.float64], demand: float, dt: float, n: int, k: NDArray[np.float64], load: float,
+            rail_accel: float, open_loop: bool, voltage: float) -> None:
+    """n substeps of ``dt``/n on the state ``x`` (in place); ``open_loop``: ``voltage`` applied, no current loop
+    and no limits, else the current loop tracks ``demand`` [A]. ``k``: :func:`_coefficients`."""
+    kp, kih, vbus, kff, ic, ipk, ic2, dth, band_end, slope = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9]
+    coulomb, inv_eps, load_gain, grav, coup, phase, qmax, hard, ks, cs = (k[10], k[11], k[12], k[13], k[14], k[15],
+                                                                          k[16], k[17], k[18], k[19])
+    kt, res = k[20], k[21]
+    aii, aiv, biu, bit, avi, avv, bvu, bvt, aqi, aqv, bqu, bqt = (k[22], k[23], k[24], k[25], k[26], k[27], k[28],
+                                                                  k[29], k[30], k[31], k[32], k[33])
+    q, v, i, th, u, z = x[0], x[1], x[3], x[5], x[7], x[8]
     v0 = v
-    u = s.voltage
-    hit = sat = False
+    hit = False
+    sat = False
     tau_load = load_gain * load
     for _ in range(n):
-        if voltage is None:
+        if not open_loop:
             # i²t foldback: full peak up to th = 1, then lim² − I_c² ∝ √(distance to th = 1 + FOLDBACK_BAND)
             if th <= 1.0:
                 lim = ipk
@@ -494,7 +505,32 @@ def _advance(s: PlantState, demand: float, dt: float, n: int, k: tuple[float, ..
                 hit = True
         elif q > qmax or q < -qmax:
             hit = True
-    return PlantState(q, v, (v - v0) / dt, i, kt * i, th, hit, u, z)
+    x[0] = q
+    x[1] = v
+    x[2] = (v - v0) / dt
+    x[3] = i
+    x[4] = kt * i
+    x[5] = th
+    x[6] = 1.0 if hit else 0.0
+    x[7] = u
+    x[8] = z
+
+
+@kernel("void(float64[::1], float64, float64, int64, float64[::1], float64, float64)")
+def advance_current(x: NDArray[np.float64], demand: float, dt: float, n: int, k: NDArray[np.float64], load: float,
+                    rail_accel: float) -> None:
+    """:func:`advance` with the current loop tracking ``demand`` [A] (NaN: 0)."""
+    advance(x, demand if demand == demand else 0.0, dt, n, k, load, rail_accel, False, 0.0)
+
+
+def to_array(s: PlantState) -> NDArray[np.float64]:
+    """``s`` as a kernel's state array (:data:`STATE_SIZE` float64)."""
+    return np.array(s, dtype=np.float64)
+
+
+def from_array(x: NDArray[np.float64]) -> PlantState:
+    q, v, a, i, t, th, hit, u, z = x.tolist()
+    return PlantState(q, v, a, i, t, th, hit != 0.0, u, z)
 
 
 def step(s: PlantState, current_demand: float, dt: float, p: PlantParams, load: float = 0.0,
@@ -507,8 +543,9 @@ def step(s: PlantState, current_demand: float, dt: float, p: PlantParams, load: 
     cabin's acceleration ẍ [m/s²] felt by the seat (eq. (19)); ignored by the other axes.
     """
     k = _coefficients(p, dt, substeps)
-    d = current_demand if current_demand == current_demand else 0.0
-    return _advance(s, d, dt, substeps, k, load, rail_accel, None)
+    x = to_array(s)
+    advance_current(x, float(current_demand), float(dt), substeps, k, float(load), float(rail_accel))
+    return from_array(x)
 
 
 def step_voltage(s: PlantState, voltage: float, dt: float, p: PlantParams, load: float = 0.0,
@@ -516,7 +553,18 @@ def step_voltage(s: PlantState, voltage: float, dt: float, p: PlantParams, load:
     """Advance by ``dt`` with the armature voltage ``voltage`` [V] applied open loop (no current loop, no current
     or voltage limits, i²t unchanged); the end stops still act. With f_s = 0 the rail is exactly eq. (13)."""
     k = _coefficients(p, dt, substeps)
-    return _advance(s, 0.0, dt, substeps, k, load, rail_accel, float(voltage))
+    x = to_array(s)
+    advance(x, 0.0, float(dt), substeps, k, float(load), float(rail_accel), True, float(voltage))
+    return from_array(x)
+
+
+@kernel("void(float64[::1], float64[::1], float64[::1], float64, int64, float64[::1], float64[::1], float64[:, ::1])")
+def _run(x: NDArray[np.float64], currents: NDArray[np.float64], loads: NDArray[np.float64], dt: float, n: int,
+         k: NDArray[np.float64], accs: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    for j in range(currents.shape[0]):
+        advance_current(x, currents[j], dt, n, k, loads[j], accs[j])
+        for c in range(out.shape[1]):
+            out[j, c] = x[c]
 
 
 def run(currents: ArrayLike, dt: float, p: PlantParams, s: PlantState | None = None,
@@ -526,19 +574,18 @@ def run(currents: ArrayLike, dt: float, p: PlantParams, s: PlantState | None = N
 
     Returns the (N, len(RUN_COLUMNS)) outputs and the final state; identical to a loop of :func:`step`.
     """
-    c = np.asarray(currents, dtype=float)
+    c = np.array(currents, dtype=np.float64)
     if c.ndim != 1:
         raise ValueError(f"currents must be 1-D, got shape {c.shape}")
     n = c.shape[0]
-    loads = np.broadcast_to(np.asarray(load, dtype=float), (n,)).tolist()
-    accs = np.broadcast_to(np.asarray(rail_accel, dtype=float), (n,)).tolist()
+    loads = np.array(np.broadcast_to(np.asarray(load, dtype=np.float64), (n,)))
+    accs = np.array(np.broadcast_to(np.asarray(rail_accel, dtype=np.float64), (n,)))
     state = initial_state(p) if s is None else s
     k = _coefficients(p, dt, substeps)
     out = np.empty((n, len(RUN_COLUMNS)))
-    for j, d in enumerate(c.tolist()):
-        state = _advance(state, d if d == d else 0.0, dt, substeps, k, loads[j], accs[j], None)
-        out[j] = state[:8]
-    return out, state
+    x = to_array(state)
+    _run(x, c, loads, float(dt), substeps, k, accs, out)
+    return out, from_array(x)
 
 
 def load_platform(path: str | Path | None = None) -> tuple[RailParams, SeatParams, WheelParams]:
