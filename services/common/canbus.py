@@ -134,6 +134,8 @@ class LockstepBus(can.BusABC):
         self.peer: LockstepBus | None = None
         self.queue: collections.deque[can.Message] = collections.deque()
         self._arrived = threading.Event()
+        self._waiting = False
+        """A receive waits for the next frame: the sender wakes it (else no Event to set: a lock per frame)."""
         self.channel_info = f"lockstep {channel}"
         super().__init__(channel=channel, **kwargs)
 
@@ -148,7 +150,8 @@ class LockstepBus(can.BusABC):
             raise can.CanOperationError("lockstep bus without a peer")
         peer = self.peer
         peer.queue.append(msg)
-        peer._arrived.set()
+        if peer._waiting:
+            peer._arrived.set()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         q = self.queue
@@ -156,11 +159,15 @@ class LockstepBus(can.BusABC):
             return q.popleft(), False
         if timeout is not None and timeout <= 0:
             return None, False
-        # wait for a frame (a receive with a timeout must not spin): clear, look again, then wait, so a frame sent
-        # in between is never missed
+        # wait for a frame (a receive with a timeout must not spin): clear, say so, look again, then wait — a sender
+        # appends before it looks at _waiting, so a frame sent in between is never missed
         self._arrived.clear()
-        if not q:
-            self._arrived.wait(timeout)
+        self._waiting = True
+        try:
+            if not q:
+                self._arrived.wait(timeout)
+        finally:
+            self._waiting = False
         return (q.popleft(), False) if q else (None, False)
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -234,6 +234,8 @@ class AxisScale:
     feed_shaft_revs: int = 1        # 0x6092:2 … shaft revolutions
     rated_current: float = 1.0      # 0x6075 [A]
     rated_torque: float = 1.0       # 0x6076 [N·m]
+    per_increment: float = field(init=False, repr=False, compare=False)
+    """SI position unit (m or rad) per increment (from the fields above; every feedback sample uses it)."""
 
     def __post_init__(self) -> None:
         for name in ("increments", "motor_revs", "gear_motor_revs", "gear_shaft_revs", "feed", "feed_shaft_revs"):
@@ -241,12 +243,8 @@ class AxisScale:
                 raise ValueError(f"AxisScale.{name} must be positive, got {getattr(self, name)}")
         if not (self.rated_current > 0 and self.rated_torque > 0):
             raise ValueError("rated current and torque (0x6075, 0x6076) must be positive")
-
-    @property
-    def per_increment(self) -> float:
-        """SI position unit (m or rad) per increment."""
-        return (self.feed * 1e-6 / self.feed_shaft_revs) / (
-            (self.increments / self.motor_revs) * (self.gear_motor_revs / self.gear_shaft_revs))
+        object.__setattr__(self, "per_increment", (self.feed * 1e-6 / self.feed_shaft_revs) / (
+            (self.increments / self.motor_revs) * (self.gear_motor_revs / self.gear_shaft_revs)))
 
     @property
     def motor_rad_per_unit(self) -> float:
