@@ -442,23 +442,32 @@ class Gateway:
         return t is not None and t.is_alive()
 
     def boot(self, names: list[str] | None = None) -> None:
-        """Configure ``names`` (default all) in a worker thread; the SYNC goes on meanwhile."""
+        """Configure ``names`` (default all) in a worker thread. The SYNC waits for the first boot (no drive
+        configured yet: each gets 0x1019 before its first SYNC); a re-boot's SYNC goes on for the others."""
         todo = list(self.axes) if names is None else names
         self._boot_errors = {}
         self.mode = "idle"
+        m = self.master
+        m.sync_hold = not any(link.configured for link in m.links.values())
 
         def work() -> None:
+            try:
+                configure()
+            finally:
+                m.sync_hold = False
+
+        def configure() -> None:
             for n in todo:
                 for attempt in range(BOOT_ATTEMPTS):  # nothing is enabled yet: a failed boot step may be retried
                     try:
-                        self.master.configure(n, self.opts.boot_timeout)
+                        m.configure(n, self.opts.boot_timeout)
                         break
                     except MasterError as exc:
                         if attempt + 1 < BOOT_ATTEMPTS and "SDO failure" in str(exc):
                             self._warn(f"boot of {n} failed ({exc}); trying again")
                             continue
                         self._boot_errors[n] = str(exc)
-                        self.master.links[n].fault = str(exc)     # needs_boot stays True: a reset tries again
+                        m.links[n].fault = str(exc)     # needs_boot stays True: a reset tries again
                         break
 
         t = threading.Thread(target=work, name="gateway-boot", daemon=True)

@@ -366,6 +366,9 @@ class Master:
         """Time of the heartbeat consumer [s]: monotonic, or a fake clock in lock-step."""
         self.network = canopen.Network(bus)
         self.sync_count = 0
+        self.sync_hold = False
+        """No SYNC while True (the first boot: a drive not yet given 0x1019 would take a counting SYNC as one of
+        the wrong length); the cycle's other frames go on."""
         self.tx_frames = 0
         self.tx_bits = 0
         self.rx_frames = 0
@@ -597,8 +600,8 @@ class Master:
     def cycle(self, commands: Mapping[str, tuple[int, float]]) -> list[can.Message]:
         """The frames of one cycle, in the order to send them: NMT start of the nodes whose boot-up is done
         (they answer this cycle's SYNC first), the RPDO of every configured axis in ``commands`` (controlword,
-        target in SI: m/rad, or N·m for CST), then the SYNC (CiA 301 counter 1..240). :attr:`sync_count` is
-        the number of this SYNC."""
+        target in SI: m/rad, or N·m for CST), then the SYNC (CiA 301 counter 1..240; none while
+        :attr:`sync_hold`). :attr:`sync_count` is the number of the newest SYNC."""
         frames: list[can.Message] = []
         bits = 0
         if self._start:
@@ -623,10 +626,12 @@ class Master:
             frames.append(can.Message(arbitration_id=ob.PDO_BASES[ob.RPDO1_COMM] + link.node_id, data=data,
                                       is_extended_id=False))
             bits += frame_bits(len(data))
-        self.sync_count += 1
-        frames.append(self._sync_msgs[(self.sync_count - 1) % SYNC_COUNTER_OVERFLOW])
+        if not self.sync_hold:
+            self.sync_count += 1
+            frames.append(self._sync_msgs[(self.sync_count - 1) % SYNC_COUNTER_OVERFLOW])
+            bits += self._sync_bits
         self.tx_frames += len(frames)
-        self.tx_bits += bits + self._sync_bits
+        self.tx_bits += bits
         return frames
 
     def check_heartbeats(self, now: float | None = None) -> None:

@@ -280,3 +280,30 @@ def test_a_drive_that_reboots_is_a_fault_the_others_go_safe_and_reset_re_boots_i
     run(c, 100)
     assert g.mode == "running" and g.fault == "" and c.cw() == dict.fromkeys(NODES, CMD_ENABLE_OPERATION)
     assert c.drives.counters.sync_length_errors == errors                   # every SYNC is one for it again
+
+
+def test_the_first_boot_holds_the_sync_until_every_drive_counts_it() -> None:
+    """Live, the SYNC loop runs on while the boot worker configures the drives one after the other by SDO. The
+    first boot sends no SYNC until it is done: a drive still at the CiA 301 default 0x1019 = 0 takes a counting
+    SYNC as one of the wrong length (EMCY 0x8240 into its error history, at every start of the cabin)."""
+    with Chain() as c:
+        c.master.feed(c.take_frames())             # the boot-up messages
+        c.gateway.boot()
+        early = cycles = 0
+        for _ in range(200_000):                   # the cycles of the live loop meanwhile, on the simulated clock
+            if not c.gateway.booting:
+                break
+            c.k += 1
+            c.drives.tick(c.t)
+            out = c.gateway.step(c.t, {}, c.take_frames(), 1)
+            c.gateway.transmit(c.gw_bus.send, out)
+            cycles += 1
+            if any(ax.read(ob.SYNC_COUNTER_OVERFLOW) != SYNC_COUNTER_OVERFLOW for ax in c.axes.values()):
+                early += sum(f.arbitration_id == 0x080 for f in out)    # a SYNC before every drive counts it
+            c.drives.pump(0.005)                   # the boot's next SDO request, answered at once
+        assert not c.gateway.booting and cycles > 3 * 10   # it took cycles: at least the SDOs of three nodes
+        assert early == 0
+        run(c, 20_000, until=lambda: c.gateway.mode == "running")
+        assert c.drives.counters.sync_length_errors == 0 and c.drives.counters.syncs_lost == 0
+        assert all(not ax.error_history for ax in c.axes.values())
+        assert c.master.sync_count > 0 and not c.master.sync_hold
