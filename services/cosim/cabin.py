@@ -3,7 +3,7 @@ gateway core and the drive emulator — every one through its real core and the 
 Zenoh, no wall clock.
 
 One loop at the vehicle's rate (the master clock, 1 kHz); every other service runs on the ticks its live rate
-gives (services.common.rates: driver and traffic 100 Hz, ``vehicle/state`` every 4th step, cueing and seat at
+gives (services.common.rates: driver 125 Hz, traffic 100 Hz, ``vehicle/state`` every 4th step, cueing and seat at
 its rate, the SYNC at the gateway's rate with ``drives/state`` and ``haptics/torque`` every ``state_every``-th
 cycle; the haptic wheel loop in the SYNC loop, as the live gateway's ``--haptics``). Within a tick the order is
 the data flow of DESIGN.md:

@@ -53,7 +53,8 @@ def parser(prog: str = "minisim-gateway-can") -> Parser:
     p.add_argument("--state-rate", type=positive_float, default=go.sync_hz / go.state_every, metavar="HZ",
                    help=f"drives/state rate, a divisor of the SYNC rate ({go.sync_hz / go.state_every:g})")
     p.add_argument("--cabin-input", action="store_true",
-                   help="decode the cabin board's frames (--dbc) into driver/input at 100 Hz")
+                   help="decode the cabin board's frames (--dbc) into driver/input at the driver rate "
+                        f"({rates.DRIVER_HZ:g} Hz)")
     p.add_argument("--dbc", default=None, metavar="FILE",
                    help="the cabin board's DBC: its frames' ids, lengths and scales (default config/cabin.dbc; "
                         "it needs the messages CabinPedals, CabinLever, CabinButtons and their signals)")

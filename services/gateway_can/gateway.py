@@ -111,8 +111,8 @@ class GatewayOptions:
     """|position − neutral| below which a CSP axis is at neutral [m, rad]."""
     rest_velocity: Mapping[str, float] = field(default_factory=lambda: {"rail": 0.005, "seat": math.radians(0.5)})
     """|velocity| below which a CSP axis is at rest [m/s, rad/s]."""
-    cabin_every: int = round(rates.SYNC_HZ / 100.0)
-    """driver/input every N cycles with the cabin input (5 at 500 Hz = 100 Hz)."""
+    cabin_every: int = round(rates.SYNC_HZ / rates.DRIVER_HZ)
+    """driver/input every N cycles with the cabin input (4 at 500 Hz: the driver rate, 125 Hz)."""
     error_frames_max: int = 10
     """CAN error frames within ``error_window`` beyond which the bus is judged failing: a fault (the bus fault of
     the module docstring). Isolated error frames (a disturbance the controllers' retransmission absorbs) are counted
