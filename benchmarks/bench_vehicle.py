@@ -1,5 +1,6 @@
-"""Vehicle and driver: step µs (goals: vehicle ≤ 100 µs so 1 kHz uses ≤ 10 % of a core; driver step), and
-``simulate`` speed as a multiple of real time."""
+"""Vehicle and driver: step µs (goals: vehicle ≤ 100 µs so 1 kHz uses ≤ 10 % of a core; driver step), the
+vehicle service's batch (VehicleRunner.advance of 4 steps, per simulated ms, goal ≤ 10 µs) and ``simulate`` speed
+as a multiple of real time."""
 
 from __future__ import annotations
 
@@ -8,8 +9,10 @@ import time
 import numpy as np
 
 from benchmarks.common import Report, Row, no_report
+from services.common.messages import DriverInput
 from services.driver import models
 from services.vehicle import model as car
+from services.vehicle.runner import VehicleRunner
 
 NAME = "vehicle"
 
@@ -30,6 +33,17 @@ def run(*, quick: bool = False, report: Report = no_report) -> list[Row]:
     rows.append(Row(NAME, "vehicle step p50", round(float(p50), 1), "µs", "1 kHz, automatic, in a turn; goal ≤ 100 µs"))
     rows.append(Row(NAME, "vehicle step p99", round(float(p99), 1), "µs",
                     f"share of a core at 1 kHz: {p50 / 10:.1f} %"))
+    report("vehicle service batch")
+    runner = VehicleRunner(vp, automatic=True)
+    runner.reset(0.0, 0.0, 0.0, 15.0)
+    d = DriverInput(throttle=0.4, brake=0.0, clutch=0.0, gear=1, steer=0.05, buttons=0, stamp_ns=0)
+    batches = n // 4
+    t0 = time.perf_counter()
+    for _ in range(batches):
+        runner.advance(d, 4)
+    per_ms = (time.perf_counter() - t0) / (4 * batches) * 1e6
+    rows.append(Row(NAME, "vehicle advance(4) per ms", round(per_ms, 2), "µs",
+                    "VehicleRunner.advance: 4 steps of 1 ms and one message, per simulated ms; goal ≤ 10 µs"))
     report("simulate speed")
     inputs = np.tile([0.6, 0.0, 0.0, 1.0, 0.0], (n, 1))
     t0 = time.perf_counter()

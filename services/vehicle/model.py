@@ -84,20 +84,28 @@ clutch pedal is down (≥ 0.9) or the gear is neutral; it runs once it reaches `
 ``auto_restart`` it also cranks without the button when (manual) the clutch pedal is fully down, or (automatic)
 always. Known limitation: the body's tyre coupling is viscous below v_low, so on a grade a braked car creeps at
 ≈ m g sin γ v_low/ΣK_x (≈ 1 mm/s per % of grade); on level ground it does not move.
+
+Implementation: the step is compiled (services/common/jit.py). Each part is a kernel on float64 vectors — the
+parameters flattened once per VehicleParams, the state as CarState's fields in order — behind its typed Python
+wrapper (:func:`gearing`, :func:`tyres`, ...), and :func:`advance` runs n steps with the controls held in one call
+(the vehicle service's 4 steps per message). The kernels give the numbers of their Python source bit for bit
+(tests/vehicle/test_kernels.py); where numba's arithmetic is not CPython's they carry CPython's own: math.hypot
+(libm's differs in ≈ 1 case in 1000), x ** 2 (LLVM makes pow(x, 2.0) x·x) and math.remainder (absent in numba).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from bisect import bisect_right
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from services.common.jit import kernel
 from services.common.params import CONFIG_DIR, load_params
 from services.common.physics import G  # [m/s²] standard gravity
 
@@ -118,6 +126,7 @@ __all__ = [
     "SteeringParams",
     "TireParams",
     "VehicleParams",
+    "advance",
     "clutch_capacity",
     "engine_torque",
     "initial_state",
@@ -449,6 +458,53 @@ def outputs_row(o: Outputs) -> tuple[float, ...]:
             o.aligning_torque, o.steer, o.road_wheel_angle)
 
 
+# --- the kernels' vectors --------------------------------------------------------------------------------------
+# The step is compiled (services/common/jit.py): its kernels read the parameters from one float64 vector built
+# once per VehicleParams (cached with _Derived), the state from a float64 vector of the CarState fields in order
+# (wheel_speeds as 4 entries, bools and ints as 0/1 and whole numbers) and write the outputs in OUTPUT_COLUMNS'
+# order. Each part keeps its typed Python wrapper below (gearing, engine_drive, wheel_loads, ...).
+
+# tyre block, first in the vehicle's vector: the one-tyre kernel reads it there or in a tyre's own vector
+# (tire_forces). T_TWO, T_THREE are the exponents of (lx/λ)² and (1 − s)³ as data: LLVM turns pow(x, 2.0) with a
+# constant 2.0 into x·x, which differs from the C library's pow (CPython's x ** 2) in about 1 case in 1000.
+(T_RADIUS, T_INERTIA, T_FZ0, T_MU0, T_MU_LOAD, T_SLIP, T_CORNER, T_CORNER_LOAD, T_SHAPE, T_CURVATURE, T_TRAIL,
+ T_MECH_TRAIL, T_LOW_SPEED, T_TWO, T_THREE, _NT) = range(16)
+# vehicle: derived constants (_Derived), then the parameters of the step in the order of VehicleParams
+(K_M, K_MS, K_MU, K_LR, K_L, K_HS, K_HPHI, K_HU, K_SIN_G, K_COS_G, K_AERO, K_INV_ETA, K_N_GEARS, K_RATIOS_AT,
+ K_CLUTCH_AT,
+ K_PITCH_K, K_PITCH_C, K_LF, K_ROLL_K, K_ROLL_C, K_H_RC, K_ROLL_FRONT, K_TRACK_F, K_TRACK_R, K_IZZ, K_IYY, K_IXX,
+ K_CRR, K_V_RR, K_MU_ROAD, K_GRADE,
+ K_E_INERTIA, K_IDLE, K_STALL, K_START, K_STARTER, K_AUTO_RESTART, K_REV_LIMIT, K_REV_BAND, K_GOV_KP, K_GOV_KI,
+ K_GOV_MAX,
+ K_AUTO_ENGAGE, K_AUTO_FULL,
+ K_ETA, K_UP_MIN, K_UP_MAX, K_DN_MIN, K_DN_MAX, K_SHIFT_INTERVAL,
+ K_BRAKE_MAX, K_BRAKE_FRONT, K_ABS, K_ABS_UTIL, K_ABS_MIN,
+ K_STEER_RATIO, K_MAX_RWA, K_WX) = range(_NT, _NT + 58)
+K_WY = K_WX + 4  # wheel positions from the CG, FL FR RL RR
+K_HEAD = K_WY + 4  # x, y, z
+K_ENGINE_MAP = K_HEAD + 3  # the engine map's block (_engine_block), then the clutch's and the ratios (offsets above)
+
+# state: CarState's fields in order
+(S_T, S_X, S_Y, S_Z_ROAD, S_YAW, S_VX, S_VY, S_YAW_RATE, S_ROLL, S_ROLL_RATE, S_PITCH, S_PITCH_RATE, S_WHEELS) = (
+    range(13))
+(S_ENGINE, S_STALLED, S_LOCKED, S_CLUTCH_TORQUE, S_GEAR, S_AUTO_GEAR, S_SHIFT_TIMER, S_GOVERNOR, S_AX, S_AY,
+ N_STATE) = range(S_WHEELS + 4, S_WHEELS + 15)
+assert len(CarState._fields) + 3 == N_STATE  # wheel_speeds: 4 entries
+
+# outputs: OUTPUT_COLUMNS
+(O_X, O_Y, O_YAW, O_SPEED, O_AX, O_AY, O_RPM, O_GEAR, O_Z, O_PITCH, O_ROLL, O_VX, O_VY, O_YAW_RATE, O_PITCH_RATE,
+ O_ROLL_RATE, O_HEAD_F) = range(17)
+O_HEAD_W = O_HEAD_F + 3
+(O_CLUTCH, O_STALLED, O_WHEELS) = range(O_HEAD_W + 3, O_HEAD_W + 6)
+(O_ALIGNING, O_STEER, O_ROAD_WHEEL_ANGLE, N_OUT) = range(O_WHEELS + 4, O_WHEELS + 8)
+assert len(OUTPUT_COLUMNS) == N_OUT
+
+# the tyres' forces of a step (TyreForces' fields in order)
+Y_FX, Y_FY, Y_FMAX, Y_JACOBIAN = 0, 4, 8, 12
+Y_TRAIL = 16  # front only
+Y_BRAKE_CAP = 18
+Y_COS_DELTA, Y_SIN_DELTA, N_TYRE = 22, 23, 24
+
 # --- derived constants (cached per parameter object) -----------------------------------------------------------
 
 
@@ -469,15 +525,43 @@ class _Derived(NamedTuple):
     ratios: tuple[float, ...]  # overall signed ratio by gear index + 1 (index 0 = reverse, 1 = neutral)
     n_gears: int
     inv_eta: float
+    k: NDArray[np.float64]  # the kernels' parameter vector (K_*, T_* above)
 
 
-_CACHE: dict[int, tuple[VehicleParams, _Derived]] = {}
+_CACHE: dict[int, tuple[object, object]] = {}
+_T = TypeVar("_T")
 
 
-def _derived(p: VehicleParams) -> _Derived:
-    hit = _CACHE.get(id(p))
-    if hit is not None and hit[0] is p:
-        return hit[1]
+def _memo(obj: object, build: Callable[[Any], _T]) -> _T:
+    """``build(obj)``, computed once per parameter object (frozen dataclasses; keyed by identity)."""
+    hit = _CACHE.get(id(obj))
+    if hit is not None and hit[0] is obj:
+        return cast(_T, hit[1])
+    value = build(obj)
+    if len(_CACHE) > 64:
+        _CACHE.clear()
+    _CACHE[id(obj)] = (obj, value)
+    return value
+
+
+def _tire_block(t: TireParams) -> NDArray[np.float64]:
+    return np.array([t.radius, t.wheel_inertia, t.fz0, t.mu0, t.mu_load, t.slip_stiffness, t.cornering_stiffness,
+                     t.cornering_stiffness_load, t.shape, t.curvature, t.trail, t.mechanical_trail, t.low_speed,
+                     2.0, 3.0], dtype=np.float64)
+
+
+def _engine_block(e: EngineParams) -> NDArray[np.float64]:
+    """[n_throttle, n_rpm, throttle points, rpm points, torque map by rows]."""
+    return np.array([len(e.throttle_points), len(e.rpm_points), *e.throttle_points, *e.rpm_points,
+                     *itertools.chain.from_iterable(e.torque_map)], dtype=np.float64)
+
+
+def _clutch_block(c: ClutchParams) -> NDArray[np.float64]:
+    """[max_torque, n, pedal points, capacity shares]."""
+    return np.array([c.max_torque, len(c.pedal_points), *c.pedal_points, *c.capacity], dtype=np.float64)
+
+
+def _build_derived(p: VehicleParams) -> _Derived:
     b = p.body
     gb = p.gearbox
     ratios = (-gb.reverse * gb.final_drive, 0.0, *(r * gb.final_drive for r in gb.ratios))
@@ -488,47 +572,181 @@ def _derived(p: VehicleParams) -> _Derived:
         wy=(0.5 * b.track_front, -0.5 * b.track_front, 0.5 * b.track_rear, -0.5 * b.track_rear),
         sin_g=math.sin(p.road.grade), cos_g=math.cos(p.road.grade),
         k_aero=0.5 * p.aero.air_density * p.aero.drag_coefficient * p.aero.frontal_area,
-        ratios=ratios, n_gears=len(gb.ratios), inv_eta=1.0 / gb.efficiency,
+        ratios=ratios, n_gears=len(gb.ratios), inv_eta=1.0 / gb.efficiency, k=np.empty(0),
     )
-    if len(_CACHE) > 64:
-        _CACHE.clear()
-    _CACHE[id(p)] = (p, d)
-    return d
+    engine = _engine_block(p.engine)
+    clutch = _clutch_block(p.clutch)
+    clutch_at = K_ENGINE_MAP + len(engine)
+    e, c, a, r, st = p.engine, p.clutch, p.aero, p.brakes, p.steering
+    fixed = [
+        d.m, d.ms, d.mu_, d.lr, d.L, d.hs, d.hphi, d.hu, d.sin_g, d.cos_g, d.k_aero, d.inv_eta, d.n_gears,
+        clutch_at + len(clutch), clutch_at,
+        b.pitch_stiffness, b.pitch_damping, b.lf, b.roll_stiffness, b.roll_damping, b.h_roll_centre,
+        b.roll_stiffness_front, b.track_front, b.track_rear, b.izz, b.iyy, b.ixx,
+        a.rolling_resistance, a.rolling_resistance_speed, p.road.mu, p.road.grade,
+        e.inertia, e.idle_rpm, e.stall_rpm, e.start_rpm, e.starter_torque, e.auto_restart, e.rev_limit_rpm,
+        e.rev_limit_band, e.governor_kp, e.governor_ki, e.governor_max,
+        c.auto_engage_rpm, c.auto_full_rpm,
+        gb.efficiency, gb.upshift_rpm_min, gb.upshift_rpm_max, gb.downshift_rpm_min, gb.downshift_rpm_max,
+        gb.min_shift_interval,
+        r.max_torque, r.front_share, r.abs, r.abs_utilisation, r.abs_min_speed,
+        st.ratio, st.max_road_wheel_angle, *d.wx, *d.wy, *b.head,
+    ]
+    assert len(fixed) == K_ENGINE_MAP - _NT
+    k = np.concatenate([_tire_block(p.tire), np.array(fixed, dtype=np.float64), engine, clutch,
+                        np.array(ratios, dtype=np.float64)])
+    return d._replace(k=k)
+
+
+def _derived(p: VehicleParams) -> _Derived:
+    return _memo(p, _build_derived)
+
+
+# --- CPython's arithmetic where libm's or LLVM's differs -------------------------------------------------------
+
+
+@kernel("float64(float64, float64)")
+def _hypot(x: float, y: float) -> float:
+    """CPython 3.11's ``math.hypot(x, y)`` (Modules/mathmodule.c vector_norm: scaling, Veltkamp split, compensated
+    sum, one correction of the square root); libm's hypot differs from it in about 1 case in 1000."""
+    x = abs(x)
+    y = abs(y)
+    mx = y if y > x else x
+    if math.isinf(x) or math.isinf(y):
+        return math.inf
+    if math.isnan(x) or math.isnan(y):
+        return math.nan
+    if mx == 0.0:
+        return mx
+    t27 = 134217729.0  # 2**27 + 1
+    max_e = math.frexp(mx)[1]
+    csum = 1.0
+    frac1 = 0.0
+    frac2 = 0.0
+    frac3 = 0.0
+    if max_e >= -1023:
+        scale = math.ldexp(1.0, -max_e)
+        for v in (x, y):
+            v *= scale
+            t = v * t27
+            hi = t - (t - v)
+            lo = v - hi
+            v = hi * hi
+            old = csum
+            csum += v
+            frac1 += (old - csum) + v
+            v = 2.0 * hi * lo
+            old = csum
+            csum += v
+            frac2 += (old - csum) + v
+            frac3 += lo * lo
+        h = math.sqrt(csum - 1.0 + (frac1 + frac2 + frac3))
+        t = h * t27
+        hi = t - (t - h)
+        lo = h - hi
+        v = -hi * hi
+        old = csum
+        csum += v
+        frac1 += (old - csum) + v
+        v = -2.0 * hi * lo
+        old = csum
+        csum += v
+        frac2 += (old - csum) + v
+        v = -lo * lo
+        old = csum
+        csum += v
+        frac3 += (old - csum) + v
+        v = csum - 1.0 + (frac1 + frac2 + frac3)
+        return (h + v / (2.0 * h)) / scale
+    for v in (x, y):  # subnormal maximum: divide by it instead of scaling
+        v /= mx
+        v = v * v
+        old = csum
+        csum += v
+        frac1 += (old - csum) + v
+    return mx * math.sqrt(csum - 1.0 + frac1)
+
+
+@kernel("float64(float64, float64)")
+def _remainder(x: float, y: float) -> float:
+    """CPython's ``math.remainder`` (m_remainder) for finite x and y ≠ 0 (NaN otherwise), which numba lacks."""
+    if not (math.isfinite(x) and math.isfinite(y)) or y == 0.0:
+        return math.nan
+    absx = abs(x)
+    absy = abs(y)
+    m = absx % absy  # = fmod for operands >= 0 (numba has no math.fmod)
+    c = absy - m
+    if m < c:
+        r = m
+    elif m > c:
+        r = -c
+    else:  # half way: the even multiple
+        r = m - 2.0 * ((0.5 * (absx - m)) % absy)
+    return math.copysign(1.0, x) * r
 
 
 # --- component models ------------------------------------------------------------------------------------------
 
 
-def _interp1(xs: tuple[float, ...], ys: tuple[float, ...], x: float) -> float:
-    if x <= xs[0]:
-        return ys[0]
-    if x >= xs[-1]:
-        return ys[-1]
-    i = bisect_right(xs, x) - 1
-    x0 = xs[i]
-    return ys[i] + (ys[i + 1] - ys[i]) * (x - x0) / (xs[i + 1] - x0)
+@kernel("int64(float64[::1], int64, int64, float64)")
+def _bisect_right(k: NDArray[np.float64], at: int, n: int, x: float) -> int:
+    """``bisect.bisect_right`` on the n sorted values k[at:at + n]."""
+    lo = 0
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < k[at + mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@kernel("float64(float64[::1], int64, float64, float64)")
+def _engine_torque(k: NDArray[np.float64], at: int, throttle: float, rpm: float) -> float:
+    """Net engine torque from the map block k[at:] (:func:`_engine_block`), bilinear, clamped at the edges."""
+    nt = int(k[at])
+    nr = int(k[at + 1])
+    tp = at + 2
+    rp = tp + nt
+    th = min(max(throttle, 0.0), 1.0)
+    i = min(max(_bisect_right(k, tp, nt, th) - 1, 0), nt - 2)
+    u = (th - k[tp + i]) / (k[tp + i + 1] - k[tp + i])
+    n = min(max(rpm, k[rp]), k[rp + nr - 1])
+    j = min(max(_bisect_right(k, rp, nr, n) - 1, 0), nr - 2)
+    v = (n - k[rp + j]) / (k[rp + j + 1] - k[rp + j])
+    r0 = rp + nr + i * nr
+    r1 = r0 + nr
+    a = k[r0 + j] + (k[r0 + j + 1] - k[r0 + j]) * v
+    c = k[r1 + j] + (k[r1 + j + 1] - k[r1 + j]) * v
+    return float(a + (c - a) * u)
+
+
+@kernel("float64(float64[::1], int64, float64)")
+def _clutch_capacity(k: NDArray[np.float64], at: int, pedal: float) -> float:
+    """Clutch capacity from the block k[at:] (:func:`_clutch_block`): max torque × the share interpolated."""
+    n = int(k[at + 1])
+    xs = at + 2
+    ys = xs + n
+    if pedal <= k[xs]:
+        share = k[ys]
+    elif pedal >= k[xs + n - 1]:
+        share = k[ys + n - 1]
+    else:
+        i = _bisect_right(k, xs, n, pedal) - 1
+        x0 = k[xs + i]
+        share = k[ys + i] + (k[ys + i + 1] - k[ys + i]) * (pedal - x0) / (k[xs + i + 1] - x0)
+    return float(k[at] * share)
 
 
 def engine_torque(e: EngineParams, throttle: float, rpm: float) -> float:
     """Net engine torque [N m] from the map, bilinear in (throttle, rpm), clamped at the table edges."""
-    tp = e.throttle_points
-    rp = e.rpm_points
-    th = min(max(throttle, 0.0), 1.0)
-    i = min(max(bisect_right(tp, th) - 1, 0), len(tp) - 2)
-    u = (th - tp[i]) / (tp[i + 1] - tp[i])
-    n = min(max(rpm, rp[0]), rp[-1])
-    j = min(max(bisect_right(rp, n) - 1, 0), len(rp) - 2)
-    v = (n - rp[j]) / (rp[j + 1] - rp[j])
-    r0 = e.torque_map[i]
-    r1 = e.torque_map[i + 1]
-    a = r0[j] + (r0[j + 1] - r0[j]) * v
-    c = r1[j] + (r1[j + 1] - r1[j]) * v
-    return a + (c - a) * u
+    return float(_engine_torque(_memo(e, _engine_block), 0, float(throttle), float(rpm)))
 
 
 def clutch_capacity(c: ClutchParams, pedal: float) -> float:
     """Torque capacity [N m] of the clutch at a pedal travel (0 released … 1 fully down)."""
-    return c.max_torque * _interp1(c.pedal_points, c.capacity, pedal)
+    return float(_clutch_capacity(_memo(c, _clutch_block), 0, float(pedal)))
 
 
 def static_wheel_loads(p: VehicleParams) -> tuple[float, float]:
@@ -539,27 +757,28 @@ def static_wheel_loads(p: VehicleParams) -> tuple[float, float]:
     return 0.5 * w * lr / b.wheelbase, 0.5 * w * b.lf / b.wheelbase
 
 
-def tire_forces(t: TireParams, mu_road: float, fz: float, v_long: float, v_lat: float, omega: float
-                ) -> tuple[float, float, float, float, float]:
-    """(F_x, F_y, dF_x/dω ≥ 0, pneumatic trail, μ) of one tyre, wheel frame (see the module docstring)."""
+@kernel("UniTuple(float64, 5)(float64[::1], float64, float64, float64, float64, float64)")
+def _tire(k: NDArray[np.float64], mu_road: float, fz: float, v_long: float, v_lat: float, omega: float
+          ) -> tuple[float, float, float, float, float]:
+    """:func:`tire_forces` with the tyre's parameters in k[:_NT] (T_*)."""
     if fz <= 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
-    fz0 = t.fz0
-    mu = mu_road * t.mu0 * max(1.0 + t.mu_load * (fz - fz0) / fz0, 0.1)
-    kx = t.slip_stiffness * fz
-    ky = t.cornering_stiffness * fz0 * math.sin(2.0 * math.atan(fz / (t.cornering_stiffness_load * fz0)))
-    vden = max(abs(v_long), t.low_speed)
-    r = t.radius
+    fz0 = k[T_FZ0]
+    mu = mu_road * k[T_MU0] * max(1.0 + k[T_MU_LOAD] * (fz - fz0) / fz0, 0.1)
+    kx = k[T_SLIP] * fz
+    ky = k[T_CORNER] * fz0 * math.sin(2.0 * math.atan(fz / (k[T_CORNER_LOAD] * fz0)))
+    vden = max(abs(v_long), k[T_LOW_SPEED])
+    r = k[T_RADIUS]
     kappa = (omega * r - v_long) / vden
     tan_a = -v_lat / vden
     mfz = mu * fz
     lx = kx * kappa / mfz
     ly = ky * tan_a / mfz
-    lam = math.hypot(lx, ly)
+    lam = _hypot(lx, ly)
     if lam < 1e-9:
-        return kx * kappa, ky * tan_a, kx * r / vden, t.trail, mu
-    c = t.shape
-    e = t.curvature
+        return kx * kappa, ky * tan_a, kx * r / vden, k[T_TRAIL], mu
+    c = k[T_SHAPE]
+    e = k[T_CURVATURE]
     bb = 1.0 / c
     bl = bb * lam
     ph = bl - e * (bl - math.atan(bl))
@@ -567,13 +786,21 @@ def tire_forces(t: TireParams, mu_road: float, fz: float, v_long: float, v_lat: 
     f = math.sin(at)
     df = math.cos(at) * c / (1.0 + ph * ph) * (bb - e * (bb - bb / (1.0 + bl * bl)))
     g = f / lam
-    cx2 = (lx / lam) ** 2
+    cx2 = (lx / lam) ** k[T_TWO]
     dfx = mfz * (max(df, 0.0) * cx2 + g * (1.0 - cx2))  # ∂F_x/∂λ_x, the falling branch past the peak left out
     s = lam / 3.0
-    tp = t.trail * (1.0 - s) ** 3 / (1.0 - s + s * s / 3.0) if s < 1.0 else 0.0
+    tp = k[T_TRAIL] * (1.0 - s) ** k[T_THREE] / (1.0 - s + s * s / 3.0) if s < 1.0 else 0.0
     return mfz * g * lx, mfz * g * ly, dfx * kx / mfz * r / vden, tp, mu
 
 
+def tire_forces(t: TireParams, mu_road: float, fz: float, v_long: float, v_lat: float, omega: float
+                ) -> tuple[float, float, float, float, float]:
+    """(F_x, F_y, dF_x/dω ≥ 0, pneumatic trail, μ) of one tyre, wheel frame (see the module docstring)."""
+    f = _tire(_memo(t, _tire_block), float(mu_road), float(fz), float(v_long), float(v_lat), float(omega))
+    return float(f[0]), float(f[1]), float(f[2]), float(f[3]), float(f[4])
+
+
+@kernel("float64(float64, float64, float64)")
 def _stick(q: float, m: float, cap: float) -> float:
     """Speed after one implicit step of m·ω' = q (m = I/dt, q = m ω + torques) with Coulomb friction of capacity cap.
 
@@ -647,355 +874,193 @@ class TyreForces(NamedTuple):
     sin_delta: float
 
 
-def gearing(s: CarState, p: VehicleParams, d: _Derived, thr: float, clu: float, sel: int, dt: float,
-            automatic: bool) -> Gearing:
-    """Powertrain: the automatic's shift schedule (or the driver's gear) and the clutch capacity."""
-    gbp = p.gearbox
-    rpm = s.engine_speed * RPM
-    w0, w1 = s.wheel_speeds[0], s.wheel_speeds[1]
+def _state_vector(s: CarState) -> NDArray[np.float64]:
+    return np.array((*s[:S_WHEELS], *s.wheel_speeds, *s[S_WHEELS + 1:]), dtype=np.float64)
+
+
+def _car_state(x: NDArray[np.float64]) -> CarState:
+    v = x.tolist()
+    return CarState(v[S_T], v[S_X], v[S_Y], v[S_Z_ROAD], v[S_YAW], v[S_VX], v[S_VY], v[S_YAW_RATE], v[S_ROLL],
+                    v[S_ROLL_RATE], v[S_PITCH], v[S_PITCH_RATE],
+                    (v[S_WHEELS], v[S_WHEELS + 1], v[S_WHEELS + 2], v[S_WHEELS + 3]), v[S_ENGINE],
+                    v[S_STALLED] != 0.0, v[S_LOCKED] != 0.0, v[S_CLUTCH_TORQUE], int(v[S_GEAR]),
+                    int(v[S_AUTO_GEAR]), v[S_SHIFT_TIMER], v[S_GOVERNOR], v[S_AX], v[S_AY])
+
+
+def _outputs(row: NDArray[np.float64]) -> Outputs:
+    o = row.tolist()
+    return Outputs(  # positional (Outputs' fields in order): half the time of keywords
+        o[O_X], o[O_Y], o[O_Z], o[O_YAW], o[O_PITCH], o[O_ROLL], o[O_VX], o[O_VY], o[O_YAW_RATE], o[O_PITCH_RATE],
+        o[O_ROLL_RATE], o[O_AX], o[O_AY], o[O_SPEED], (o[O_HEAD_F], o[O_HEAD_F + 1], o[O_HEAD_F + 2]),
+        (o[O_HEAD_W], o[O_HEAD_W + 1], o[O_HEAD_W + 2]), o[O_RPM], int(o[O_GEAR]), CLUTCH_STATES[int(o[O_CLUTCH])],
+        o[O_STALLED] != 0.0, (o[O_WHEELS], o[O_WHEELS + 1], o[O_WHEELS + 2], o[O_WHEELS + 3]), o[O_ALIGNING],
+        o[O_STEER], o[O_ROAD_WHEEL_ANGLE],
+    )
+
+
+def _tyre_vector(ty: TyreForces) -> NDArray[np.float64]:
+    return np.array((*ty.fx, *ty.fy, *ty.fmax, *ty.jacobian, *ty.trail, *ty.brake_capacity, ty.cos_delta,
+                     ty.sin_delta), dtype=np.float64)
+
+
+@kernel("UniTuple(float64, 5)(float64[::1], float64[::1], float64, float64, float64, float64, boolean)")
+def _gearing(x: NDArray[np.float64], k: NDArray[np.float64], thr: float, clu: float, sel: float, dt: float,
+             automatic: bool) -> tuple[float, float, float, float, float]:
+    """:func:`gearing`: (gear, auto_gear, shift_timer, capacity, ratio)."""
+    rpm = x[S_ENGINE] * RPM
+    w0, w1 = x[S_WHEELS], x[S_WHEELS + 1]
     wm = 0.5 * (w0 + w1)
-    auto_gear = s.auto_gear
-    shift_timer = max(s.shift_timer - dt, 0.0)
+    ra = int(k[K_RATIOS_AT]) + 1  # k[ra + g]: overall ratio of gear g
+    n_gears = k[K_N_GEARS]
+    auto_gear = x[S_AUTO_GEAR]
+    shift_timer = max(x[S_SHIFT_TIMER] - dt, 0.0)
     if automatic:
         if sel >= 1:
-            n_wheel = abs(d.ratios[auto_gear + 1] * wm) * RPM
-            n_up = gbp.upshift_rpm_min + (gbp.upshift_rpm_max - gbp.upshift_rpm_min) * thr
-            n_dn = gbp.downshift_rpm_min + (gbp.downshift_rpm_max - gbp.downshift_rpm_min) * thr
+            n_wheel = abs(k[ra + int(auto_gear)] * wm) * RPM
+            n_up = k[K_UP_MIN] + (k[K_UP_MAX] - k[K_UP_MIN]) * thr
+            n_dn = k[K_DN_MIN] + (k[K_DN_MAX] - k[K_DN_MIN]) * thr
             if shift_timer <= 0.0:
-                if n_wheel > n_up and auto_gear < d.n_gears:
-                    auto_gear += 1
-                    shift_timer = gbp.min_shift_interval
+                if n_wheel > n_up and auto_gear < n_gears:
+                    auto_gear += 1.0
+                    shift_timer = k[K_SHIFT_INTERVAL]
                 elif (n_wheel < n_dn and auto_gear > 1
-                      and n_wheel * d.ratios[auto_gear] / d.ratios[auto_gear + 1] < n_up):  # never over-rev
-                    auto_gear -= 1
-                    shift_timer = gbp.min_shift_interval
+                      and n_wheel * k[ra + int(auto_gear) - 1] / k[ra + int(auto_gear)] < n_up):  # never over-rev
+                    auto_gear -= 1.0
+                    shift_timer = k[K_SHIFT_INTERVAL]
             gear = auto_gear
         else:
             gear = sel
-            auto_gear = 1
-        cp = p.clutch
-        cap = cp.max_torque * min(max((rpm - cp.auto_engage_rpm) / (cp.auto_full_rpm - cp.auto_engage_rpm), 0.0),
-                                  1.0) if gear != 0 else 0.0
+            auto_gear = 1.0
+        cap = k[int(k[K_CLUTCH_AT])] * min(max((rpm - k[K_AUTO_ENGAGE]) / (k[K_AUTO_FULL] - k[K_AUTO_ENGAGE]), 0.0),
+                                           1.0) if gear != 0 else 0.0
     else:
         gear = sel
-        cap = clutch_capacity(p.clutch, clu)
-    return Gearing(gear, auto_gear, shift_timer, cap, d.ratios[gear + 1])
+        cap = _clutch_capacity(k, int(k[K_CLUTCH_AT]), clu)
+    return gear, auto_gear, shift_timer, cap, k[ra + int(gear)]
+
+
+def gearing(s: CarState, p: VehicleParams, d: _Derived, thr: float, clu: float, sel: int, dt: float,
+            automatic: bool) -> Gearing:
+    """Powertrain: the automatic's shift schedule (or the driver's gear) and the clutch capacity."""
+    g = _gearing(_state_vector(s), d.k, float(thr), float(clu), float(sel), float(dt), bool(automatic))
+    return Gearing(int(g[0]), int(g[1]), float(g[2]), float(g[3]), float(g[4]))
+
+
+@kernel("UniTuple(float64, 4)(float64[::1], float64[::1], float64, float64, float64, boolean, float64, boolean)")
+def _engine_drive(x: NDArray[np.float64], k: NDArray[np.float64], thr: float, clu: float, gear: float, start: bool,
+                  dt: float, automatic: bool) -> tuple[float, float, float, float]:
+    """:func:`engine_drive`: (torque, governor, friction capacity, cranking 0/1)."""
+    rpm = x[S_ENGINE] * RPM
+    gov_i = x[S_GOVERNOR]
+    fric_cap = 0.0
+    cranking = False
+    if x[S_STALLED] == 0.0:
+        err = k[K_IDLE] - rpm
+        gov_i = min(max(gov_i + k[K_GOV_KI] * err * dt, 0.0), k[K_GOV_MAX])
+        gov = min(max(k[K_GOV_KP] * err + gov_i, 0.0), k[K_GOV_MAX])
+        th_eff = max(thr, gov) * min(max((k[K_REV_LIMIT] - rpm) / k[K_REV_BAND], 0.0), 1.0)
+        t_eng = _engine_torque(k, K_ENGINE_MAP, th_eff, rpm)
+    else:
+        gov_i = 0.0
+        auto_restart = k[K_AUTO_RESTART] != 0.0
+        if automatic:
+            allowed = True
+            wants = start or auto_restart
+        else:
+            allowed = clu >= 0.9 or gear == 0
+            wants = start or (auto_restart and clu >= 0.9)
+        cranking = allowed and wants
+        t_eng = k[K_STARTER] if cranking else 0.0
+        fric_cap = -_engine_torque(k, K_ENGINE_MAP, 0.0, max(rpm, 0.0))
+    return t_eng, gov_i, fric_cap, 1.0 if cranking else 0.0
 
 
 def engine_drive(s: CarState, p: VehicleParams, thr: float, clu: float, gear: int, start: bool, dt: float,
                  automatic: bool) -> EngineDrive:
     """Powertrain: engine torque with the idle governor and rev limiter; a stalled engine's starter and drag."""
-    ep = p.engine
-    rpm = s.engine_speed * RPM
-    gov_i = s.governor
-    fric_cap = 0.0
-    cranking = False
-    if not s.stalled:
-        err = ep.idle_rpm - rpm
-        gov_i = min(max(gov_i + ep.governor_ki * err * dt, 0.0), ep.governor_max)
-        gov = min(max(ep.governor_kp * err + gov_i, 0.0), ep.governor_max)
-        th_eff = max(thr, gov) * min(max((ep.rev_limit_rpm - rpm) / ep.rev_limit_band, 0.0), 1.0)
-        t_eng = engine_torque(ep, th_eff, rpm)
-    else:
-        gov_i = 0.0
-        if automatic:
-            allowed = True
-            wants = start or ep.auto_restart
-        else:
-            allowed = clu >= 0.9 or gear == 0
-            wants = start or (ep.auto_restart and clu >= 0.9)
-        cranking = allowed and wants
-        t_eng = ep.starter_torque if cranking else 0.0
-        fric_cap = -engine_torque(ep, 0.0, max(rpm, 0.0))
-    return EngineDrive(t_eng, gov_i, fric_cap, cranking)
+    e = _engine_drive(_state_vector(s), _derived(p).k, float(thr), float(clu), float(gear), bool(start), float(dt),
+                      bool(automatic))
+    return EngineDrive(float(e[0]), float(e[1]), float(e[2]), e[3] != 0.0)
+
+
+@kernel("UniTuple(float64, 5)(float64[::1], float64[::1])")
+def _wheel_loads(x: NDArray[np.float64], k: NDArray[np.float64]) -> tuple[float, float, float, float, float]:
+    """:func:`wheel_loads`: (F_z FL, FR, RL, RR, normal weight)."""
+    m = k[K_M]
+    L = k[K_L]
+    mu_ = k[K_MU]
+    hu = k[K_HU]
+    lf = k[K_LF]
+    fxs = x[S_AX] + G * k[K_SIN_G]
+    fys = x[S_AY]
+    w_n = m * G * k[K_COS_G]
+    dfp = (k[K_PITCH_K] * x[S_PITCH] + k[K_PITCH_C] * x[S_PITCH_RATE] - mu_ * fxs * hu) / L
+    fzf = 0.5 * (w_n * k[K_LR] / L + dfp)
+    fzr = 0.5 * (w_n * lf / L - dfp)
+    mroll = k[K_ROLL_K] * x[S_ROLL] + k[K_ROLL_C] * x[S_ROLL_RATE]
+    h_rc = k[K_H_RC]
+    dlf = (k[K_LR] / L * k[K_MS] * fys * h_rc + k[K_ROLL_FRONT] * mroll + 0.5 * mu_ * fys * hu) / k[K_TRACK_F]
+    dlr = (lf / L * k[K_MS] * fys * h_rc + (1.0 - k[K_ROLL_FRONT]) * mroll + 0.5 * mu_ * fys * hu) / k[K_TRACK_R]
+    return max(fzf - dlf, 0.0), max(fzf + dlf, 0.0), max(fzr - dlr, 0.0), max(fzr + dlr, 0.0), w_n
 
 
 def wheel_loads(s: CarState, p: VehicleParams, d: _Derived) -> tuple[tuple[float, float, float, float], float]:
     """Body: vertical wheel loads with the dynamic load transfer of the suspension states; the normal weight."""
-    b = p.body
-    m = d.m
-    fxs = s.ax + G * d.sin_g
-    fys = s.ay
-    w_n = m * G * d.cos_g
-    dfp = (b.pitch_stiffness * s.pitch + b.pitch_damping * s.pitch_rate - d.mu_ * fxs * d.hu) / d.L
-    fzf = 0.5 * (w_n * d.lr / d.L + dfp)
-    fzr = 0.5 * (w_n * b.lf / d.L - dfp)
-    mroll = b.roll_stiffness * s.roll + b.roll_damping * s.roll_rate
-    h_rc = b.h_roll_centre
-    dlf = (d.lr / d.L * d.ms * fys * h_rc + b.roll_stiffness_front * mroll + 0.5 * d.mu_ * fys * d.hu) / b.track_front
-    dlr = (b.lf / d.L * d.ms * fys * h_rc + (1.0 - b.roll_stiffness_front) * mroll + 0.5 * d.mu_ * fys * d.hu
-           ) / b.track_rear
-    return (max(fzf - dlf, 0.0), max(fzf + dlf, 0.0), max(fzr - dlr, 0.0), max(fzr + dlr, 0.0)), w_n
+    f = [float(v) for v in _wheel_loads(_state_vector(s), d.k)]
+    return (f[0], f[1], f[2], f[3]), f[4]
 
 
-def tyres(s: CarState, p: VehicleParams, d: _Derived, delta: float, brk: float,
-          fz: tuple[float, float, float, float]) -> TyreForces:
-    """Tyres: slip velocities at each contact patch, Pacejka forces, brake capacities (with ABS)."""
-    tp = p.tire
-    bp = p.brakes
-    vx = s.vx
-    vy = s.vy
-    r = s.yaw_rate
+@kernel("void(float64[::1], float64[::1], float64, float64, UniTuple(float64, 4), float64[::1])")
+def _tyres(x: NDArray[np.float64], k: NDArray[np.float64], delta: float, brk: float,
+           fz: tuple[float, float, float, float], ty: NDArray[np.float64]) -> None:
+    """:func:`tyres` into ``ty`` (Y_*: TyreForces' fields in order)."""
+    vx = x[S_VX]
+    vy = x[S_VY]
+    r = x[S_YAW_RATE]
     cd = math.cos(delta)
     sd = math.sin(delta)
-    mu_road = p.road.mu
-    ws = s.wheel_speeds
-    fx_t = [0.0, 0.0, 0.0, 0.0]
-    fmax = [0.0, 0.0, 0.0, 0.0]
-    fy_t = [0.0, 0.0, 0.0, 0.0]
-    jac = [0.0, 0.0, 0.0, 0.0]
-    trail = [0.0, 0.0]
-    bcap = [0.0, 0.0, 0.0, 0.0]
-    tb_f = 0.5 * bp.max_torque * bp.front_share * brk
-    tb_r = 0.5 * bp.max_torque * (1.0 - bp.front_share) * brk
-    rad = tp.radius
+    mu_road = k[K_MU_ROAD]
+    tb_f = 0.5 * k[K_BRAKE_MAX] * k[K_BRAKE_FRONT] * brk
+    tb_r = 0.5 * k[K_BRAKE_MAX] * (1.0 - k[K_BRAKE_FRONT]) * brk
+    rad = k[T_RADIUS]
     for i in range(4):
-        vwx = vx - r * d.wy[i]
-        vwy = vy + r * d.wx[i]
+        vwx = vx - r * k[K_WY + i]
+        vwy = vy + r * k[K_WX + i]
         if i < 2:
             vl = vwx * cd + vwy * sd
             vt = -vwx * sd + vwy * cd
         else:
             vl = vwx
             vt = vwy
-        fxi, fyi, ji, tpi, mui = tire_forces(tp, mu_road, fz[i], vl, vt, ws[i])
-        fx_t[i] = fxi
-        fy_t[i] = fyi
-        fmax[i] = mui * fz[i]
-        jac[i] = ji
+        fzi = fz[i]
+        fxi, fyi, ji, tpi, mui = _tire(k, mu_road, fzi, vl, vt, x[S_WHEELS + i])
+        ty[Y_FX + i] = fxi
+        ty[Y_FY + i] = fyi
+        ty[Y_FMAX + i] = mui * fzi
+        ty[Y_JACOBIAN + i] = ji
         if i < 2:
-            trail[i] = tpi
+            ty[Y_TRAIL + i] = tpi
         cap_b = tb_f if i < 2 else tb_r
-        if bp.abs and abs(vl) > bp.abs_min_speed:
-            cap_b = min(cap_b, bp.abs_utilisation * mui * fz[i] * rad)
-        bcap[i] = cap_b
-    return TyreForces(fx_t, fy_t, fmax, jac, trail, bcap, cd, sd)
+        if k[K_ABS] != 0.0 and abs(vl) > k[K_ABS_MIN]:
+            cap_b = min(cap_b, k[K_ABS_UTIL] * mui * fzi * rad)
+        ty[Y_BRAKE_CAP + i] = cap_b
+    ty[Y_COS_DELTA] = cd
+    ty[Y_SIN_DELTA] = sd
 
 
-def driveline(s: CarState, p: VehicleParams, d: _Derived, dt: float, g: Gearing, e: EngineDrive, ty: TyreForces
-              ) -> tuple[float, tuple[float, float, float, float], float, bool]:
-    """Powertrain: engine + wheels linearly implicit, Karnopp stick-slip for the brakes, the engine's friction and
-    the clutch; returns the new engine speed, wheel speeds, clutch torque and whether the clutch is locked."""
-    tp = p.tire
-    ep = p.engine
-    rad = tp.radius
-    ws = s.wheel_speeds
-    we = s.engine_speed
-    ratio, cap, fric_cap = g.ratio, g.capacity, e.friction_capacity
-    fx_t, jac, bcap = ty.fx, ty.jacobian, ty.brake_capacity
-    iw_dt = tp.wheel_inertia / dt
-    mw = [iw_dt + rad * jac[i] for i in range(4)]
-    qw = [mw[i] * ws[i] - rad * fx_t[i] for i in range(4)]
-    me = ep.inertia / dt
-    qe = me * we + e.torque
-    t_c = 0.0
-    locked = False
-    a = 0.0
-    if ratio != 0.0 and cap > 0.0:
-        a = 0.5 * ratio * (p.gearbox.efficiency if s.clutch_torque >= 0.0 else d.inv_eta)
-        m0, m1 = mw[0], mw[1]
-        q0, q1 = qw[0], qw[1]
-        c0, c1 = bcap[0], bcap[1]
-        half_ratio = 0.5 * ratio
-
-        def slip(tc: float) -> float:
-            return _stick(qe - tc, me, fric_cap) - half_ratio * (_stick(q0 + a * tc, m0, c0)
-                                                                   + _stick(q1 + a * tc, m1, c1))
-
-        s_hi = slip(cap)
-        if s_hi >= 0.0:
-            t_c = cap
-            locked = s_hi == 0.0
-        else:
-            s_lo = slip(-cap)
-            if s_lo <= 0.0:
-                t_c = -cap
-                locked = s_lo == 0.0
-            else:
-                t_c = _lock_torque(s.clutch_torque, -cap, cap, qe, me, fric_cap, q0, m0, c0, q1, m1,
-                                   c1, a, half_ratio)
-                locked = True
-    we_n = _stick(qe - t_c, me, fric_cap)
-    wd = a * t_c
-    wn = (_stick(qw[0] + wd, mw[0], bcap[0]), _stick(qw[1] + wd, mw[1], bcap[1]),
-          _stick(qw[2], mw[2], bcap[2]), _stick(qw[3], mw[3], bcap[3]))
-    if locked:  # slip(T) = 0 to rounding: make the engine follow the gearbox exactly
-        we_n = ratio * 0.5 * (wn[0] + wn[1])
-    return we_n, wn, t_c, locked
+def tyres(s: CarState, p: VehicleParams, d: _Derived, delta: float, brk: float,
+          fz: tuple[float, float, float, float]) -> TyreForces:
+    """Tyres: slip velocities at each contact patch, Pacejka forces, brake capacities (with ABS)."""
+    ty = np.zeros(N_TYRE)
+    _tyres(_state_vector(s), d.k, float(delta), float(brk), (float(fz[0]), float(fz[1]), float(fz[2]), float(fz[3])),
+           ty)
+    v = ty.tolist()
+    return TyreForces(v[Y_FX:Y_FX + 4], v[Y_FY:Y_FY + 4], v[Y_FMAX:Y_FMAX + 4], v[Y_JACOBIAN:Y_JACOBIAN + 4],
+                      v[Y_TRAIL:Y_TRAIL + 2], v[Y_BRAKE_CAP:Y_BRAKE_CAP + 4], v[Y_COS_DELTA], v[Y_SIN_DELTA])
 
 
-class Planar(NamedTuple):
-    """Body: the planar motion after the step (accelerations of this step, velocities after it)."""
-
-    ax: float
-    ay: float
-    yaw_accel: float
-    vx: float
-    vy: float
-    yaw_rate: float
-
-
-class Sprung(NamedTuple):
-    """Body: pitch and roll of the sprung mass (accelerations of this step, rates and angles after it)."""
-
-    pitch_accel: float
-    roll_accel: float
-    pitch_rate: float
-    roll_rate: float
-    pitch: float
-    roll: float
-
-
-def planar(s: CarState, p: VehicleParams, d: _Derived, dt: float, ty: TyreForces,
-           wn: tuple[float, float, float, float], w_n: float) -> Planar:
-    """Body: tyre forces at the new wheel speeds (linearised), aerodynamic and rolling resistance, explicit
-    Euler of the planar motion."""
-    ws = s.wheel_speeds
-    vx, vy, r = s.vx, s.vy, s.yaw_rate
-    cd, sd = ty.cos_delta, ty.sin_delta
-    fx_t, fy_t, jac, fmax = ty.fx, ty.fy, ty.jacobian, ty.fmax
-    sfx = 0.0
-    sfy = 0.0
-    mz = 0.0
-    for i in range(4):
-        fxi = min(max(fx_t[i] + jac[i] * (wn[i] - ws[i]), -fmax[i]), fmax[i])  # linearised, never above μ F_z
-        fyi = fy_t[i]
-        if i < 2:
-            fbx = fxi * cd - fyi * sd
-            fby = fxi * sd + fyi * cd
-        else:
-            fbx = fxi
-            fby = fyi
-        sfx += fbx
-        sfy += fby
-        mz += d.wx[i] * fby - d.wy[i] * fbx
-    ap = p.aero
-    m = d.m
-    f_res = d.k_aero * vx * abs(vx) + ap.rolling_resistance * w_n * min(max(vx / ap.rolling_resistance_speed, -1.0),
-                                                                          1.0)
-    ax = (sfx - f_res) / m - G * d.sin_g
-    ay = sfy / m
-    rdot = mz / p.body.izz
-    return Planar(ax, ay, rdot, vx + dt * (ax + r * vy), vy + dt * (ay - r * vx), r + dt * rdot)
-
-
-def sprung(s: CarState, p: VehicleParams, d: _Derived, dt: float, ax: float, ay: float) -> Sprung:
-    """Body: pitch and roll of the sprung mass (semi-implicit Euler)."""
-    b = p.body
-    ms = d.ms
-    fx_sp = ax + G * d.sin_g
-    th = s.pitch
-    ph = s.roll
-    thdd = (-ms * d.hs * fx_sp + ms * G * d.hs * th - b.pitch_stiffness * th - b.pitch_damping * s.pitch_rate) / b.iyy
-    phdd = (ms * d.hphi * ay + ms * G * d.hphi * ph - b.roll_stiffness * ph - b.roll_damping * s.roll_rate) / b.ixx
-    thd_n = s.pitch_rate + dt * thdd
-    phd_n = s.roll_rate + dt * phdd
-    return Sprung(thdd, phdd, thd_n, phd_n, th + dt * thd_n, ph + dt * phd_n)
-
-
-def head_motion(p: VehicleParams, d: _Derived, pl: Planar, sp: Sprung
-                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """Body: specific force and angular velocity at the driver's head, in the sprung body's axes."""
-    b = p.body
-    th_n, ph_n, thd_n, phd_n = sp.pitch, sp.roll, sp.pitch_rate, sp.roll_rate
-    thdd, phdd, rdot, r_n, ay = sp.pitch_accel, sp.roll_accel, pl.yaw_accel, pl.yaw_rate, pl.ay
-    cth = math.cos(th_n)
-    sth = math.sin(th_n)
-    cph = math.cos(ph_n)
-    sph = math.sin(ph_n)
-    fvx = pl.ax + G * d.sin_g
-    fvz = G * d.cos_g
-    f1x = cth * fvx - sth * fvz  # R_y(θ)ᵀ
-    f1z = sth * fvx + cth * fvz
-    fcx = f1x  # R_x(φ)ᵀ
-    fcy = cph * ay + sph * f1z
-    fcz = -sph * ay + cph * f1z
-    ox = phd_n - r_n * sth
-    oy = thd_n * cph + r_n * cth * sph
-    oz = -thd_n * sph + r_n * cth * cph
-    hx, hy, hz = b.head
-    # α × r + ω × (ω × r)
-    ox2 = oy * hz - oz * hy
-    oy2 = oz * hx - ox * hz
-    oz2 = ox * hy - oy * hx
-    fcx += thdd * hz - rdot * hy + (oy * oz2 - oz * oy2)
-    fcy += rdot * hx - phdd * hz + (oz * ox2 - ox * oz2)
-    fcz += phdd * hy - thdd * hx + (ox * oy2 - oy * ox2)
-    return (fcx, fcy, fcz), (ox, oy, oz)
-
-
-def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, automatic: bool = False
-         ) -> tuple[CarState, Outputs]:
-    """Advance the car by ``dt`` under the controls ``u``; see the module docstring for the equations.
-
-    In order: the powertrain's gear and clutch (:func:`gearing`) and engine torque (:func:`engine_drive`), the
-    wheel loads (:func:`wheel_loads`), the tyres (:func:`tyres`), the driveline's implicit wheel and engine speeds
-    (:func:`driveline`), the body's planar motion (:func:`planar`), pitch and roll (:func:`sprung`), the pose and
-    the head's motion (:func:`head_motion`)."""
-    d = _derived(p)
-    thr = min(max(u.throttle, 0.0), 1.0)
-    brk = min(max(u.brake, 0.0), 1.0)
-    clu = min(max(u.clutch, 0.0), 1.0)
-    sw_max = p.steering.max_road_wheel_angle * p.steering.ratio
-    steer = min(max(u.steer, -sw_max), sw_max)
-    delta = steer / p.steering.ratio
-    sel = max(-1, min(int(u.gear), d.n_gears))
-
-    g = gearing(s, p, d, thr, clu, sel, dt, automatic)
-    e = engine_drive(s, p, thr, clu, g.gear, u.start, dt, automatic)
-    fz, w_n = wheel_loads(s, p, d)
-    ty = tyres(s, p, d, delta, brk, fz)
-    we_n, wn, t_c, locked = driveline(s, p, d, dt, g, e, ty)
-    pl = planar(s, p, d, dt, ty, wn, w_n)
-    sp = sprung(s, p, d, dt, pl.ax, pl.ay)
-
-    # --- pose
-    psi = s.yaw
-    cpsi = math.cos(psi)
-    spsi = math.sin(psi)
-    cg = d.cos_g
-    vx_n, vy_n = pl.vx, pl.vy
-    x_n = s.x + dt * (vx_n * cpsi - vy_n * spsi) * cg
-    y_n = s.y + dt * (vx_n * spsi + vy_n * cpsi) * cg
-    z_n = s.z_road + dt * vx_n * d.sin_g
-    psi_n = psi + dt * pl.yaw_rate
-
-    # --- engine run/stall
-    ep = p.engine
-    stalled = s.stalled
-    gov_i = e.governor
-    rpm_n = we_n * RPM
-    if not stalled and rpm_n < ep.stall_rpm:
-        stalled = True
-    elif stalled and e.cranking and rpm_n >= ep.start_rpm:
-        stalled = False
-        gov_i = 0.0
-
-    s_n = CarState(
-        t=s.t + dt, x=x_n, y=y_n, z_road=z_n, yaw=psi_n, vx=vx_n, vy=vy_n, yaw_rate=pl.yaw_rate, roll=sp.roll,
-        roll_rate=sp.roll_rate, pitch=sp.pitch, pitch_rate=sp.pitch_rate, wheel_speeds=wn, engine_speed=we_n,
-        stalled=stalled, clutch_locked=locked, clutch_torque=t_c, gear=g.gear, auto_gear=g.auto_gear,
-        shift_timer=g.shift_timer, governor=gov_i, ax=pl.ax, ay=pl.ay,
-    )
-    head_f, head_w = head_motion(p, d, pl, sp)
-    if g.capacity <= 0.0:
-        cstate = "open"
-    elif g.ratio == 0.0 or locked:
-        cstate = "locked"
-    else:
-        cstate = "slipping"
-    tp = p.tire
-    m_al = -((ty.trail[0] + tp.mechanical_trail) * ty.fy[0] + (ty.trail[1] + tp.mechanical_trail) * ty.fy[1])
-    out = Outputs(
-        x=x_n, y=y_n, z=z_n + d.hs, yaw=math.remainder(psi_n, 2.0 * math.pi), pitch=sp.pitch - p.road.grade,
-        roll=sp.roll, vx=vx_n, vy=vy_n, yaw_rate=pl.yaw_rate, pitch_rate=sp.pitch_rate, roll_rate=sp.roll_rate,
-        ax=pl.ax, ay=pl.ay, speed=math.hypot(vx_n, vy_n), head_specific_force=head_f, head_angular_velocity=head_w,
-        engine_rpm=max(rpm_n, 0.0), gear=g.gear, clutch_state=cstate, stalled=stalled, wheel_speeds=wn,
-        aligning_torque=m_al, steer=steer, road_wheel_angle=delta,
-    )
-    return s_n, out
-
-
+@kernel("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
+        "float64, float64, float64)")
 def _lock_torque(t0: float, lo: float, hi: float, qe: float, me: float, fe: float,
                  q0: float, m0: float, c0: float, q1: float, m1: float, c1: float, a: float, hr: float) -> float:
     """Clutch torque in (lo, hi) that makes the slip after the step zero (slip(lo) > 0 > slip(hi)).
@@ -1031,6 +1096,351 @@ def _lock_torque(t0: float, lo: float, hi: float, qe: float, me: float, fe: floa
     return t
 
 
+@kernel("float64(float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, float64, "
+        "float64)")
+def _slip(tc: float, qe: float, me: float, fe: float, q0: float, m0: float, c0: float, q1: float, m1: float,
+          c1: float, a: float, hr: float) -> float:
+    """Clutch slip speed (engine − gearbox input) after the step with the clutch torque tc."""
+    return _stick(qe - tc, me, fe) - hr * (_stick(q0 + a * tc, m0, c0) + _stick(q1 + a * tc, m1, c1))
+
+
+@kernel("UniTuple(float64, 7)(float64[::1], float64[::1], float64, float64, float64, float64, float64, "
+        "float64[::1])")
+def _driveline(x: NDArray[np.float64], k: NDArray[np.float64], dt: float, ratio: float, cap: float, t_eng: float,
+               fric_cap: float, ty: NDArray[np.float64]) -> tuple[float, float, float, float, float, float, float]:
+    """:func:`driveline`: (engine speed, wheel speeds FL FR RL RR, clutch torque, locked 0/1)."""
+    rad = k[T_RADIUS]
+    we = x[S_ENGINE]
+    iw_dt = k[T_INERTIA] / dt
+    m0 = iw_dt + rad * ty[Y_JACOBIAN]
+    m1 = iw_dt + rad * ty[Y_JACOBIAN + 1]
+    m2 = iw_dt + rad * ty[Y_JACOBIAN + 2]
+    m3 = iw_dt + rad * ty[Y_JACOBIAN + 3]
+    q0 = m0 * x[S_WHEELS] - rad * ty[Y_FX]
+    q1 = m1 * x[S_WHEELS + 1] - rad * ty[Y_FX + 1]
+    q2 = m2 * x[S_WHEELS + 2] - rad * ty[Y_FX + 2]
+    q3 = m3 * x[S_WHEELS + 3] - rad * ty[Y_FX + 3]
+    c0, c1, c2, c3 = ty[Y_BRAKE_CAP], ty[Y_BRAKE_CAP + 1], ty[Y_BRAKE_CAP + 2], ty[Y_BRAKE_CAP + 3]
+    me = k[K_E_INERTIA] / dt
+    qe = me * we + t_eng
+    t_c = 0.0
+    locked = False
+    a = 0.0
+    if ratio != 0.0 and cap > 0.0:
+        a = 0.5 * ratio * (k[K_ETA] if x[S_CLUTCH_TORQUE] >= 0.0 else k[K_INV_ETA])
+        half_ratio = 0.5 * ratio
+        s_hi = _slip(cap, qe, me, fric_cap, q0, m0, c0, q1, m1, c1, a, half_ratio)
+        if s_hi >= 0.0:
+            t_c = cap
+            locked = s_hi == 0.0
+        else:
+            s_lo = _slip(-cap, qe, me, fric_cap, q0, m0, c0, q1, m1, c1, a, half_ratio)
+            if s_lo <= 0.0:
+                t_c = -cap
+                locked = s_lo == 0.0
+            else:
+                t_c = _lock_torque(x[S_CLUTCH_TORQUE], -cap, cap, qe, me, fric_cap, q0, m0, c0, q1, m1, c1, a,
+                                   half_ratio)
+                locked = True
+    we_n = _stick(qe - t_c, me, fric_cap)
+    wd = a * t_c
+    wn0 = _stick(q0 + wd, m0, c0)
+    wn1 = _stick(q1 + wd, m1, c1)
+    wn2 = _stick(q2, m2, c2)
+    wn3 = _stick(q3, m3, c3)
+    if locked:  # slip(T) = 0 to rounding: make the engine follow the gearbox exactly
+        we_n = ratio * 0.5 * (wn0 + wn1)
+    return we_n, wn0, wn1, wn2, wn3, t_c, 1.0 if locked else 0.0
+
+
+def driveline(s: CarState, p: VehicleParams, d: _Derived, dt: float, g: Gearing, e: EngineDrive, ty: TyreForces
+              ) -> tuple[float, tuple[float, float, float, float], float, bool]:
+    """Powertrain: engine + wheels linearly implicit, Karnopp stick-slip for the brakes, the engine's friction and
+    the clutch; returns the new engine speed, wheel speeds, clutch torque and whether the clutch is locked."""
+    r = [float(v) for v in _driveline(_state_vector(s), d.k, float(dt), float(g.ratio), float(g.capacity),
+                                      float(e.torque), float(e.friction_capacity), _tyre_vector(ty))]
+    return r[0], (r[1], r[2], r[3], r[4]), r[5], r[6] != 0.0
+
+
+class Planar(NamedTuple):
+    """Body: the planar motion after the step (accelerations of this step, velocities after it)."""
+
+    ax: float
+    ay: float
+    yaw_accel: float
+    vx: float
+    vy: float
+    yaw_rate: float
+
+
+class Sprung(NamedTuple):
+    """Body: pitch and roll of the sprung mass (accelerations of this step, rates and angles after it)."""
+
+    pitch_accel: float
+    roll_accel: float
+    pitch_rate: float
+    roll_rate: float
+    pitch: float
+    roll: float
+
+
+@kernel("UniTuple(float64, 6)(float64[::1], float64[::1], float64, float64[::1], UniTuple(float64, 4), float64)")
+def _planar(x: NDArray[np.float64], k: NDArray[np.float64], dt: float, ty: NDArray[np.float64],
+            wn: tuple[float, float, float, float], w_n: float) -> tuple[float, float, float, float, float, float]:
+    """:func:`planar`: Planar's fields in order."""
+    vx, vy, r = x[S_VX], x[S_VY], x[S_YAW_RATE]
+    cd, sd = ty[Y_COS_DELTA], ty[Y_SIN_DELTA]
+    sfx = 0.0
+    sfy = 0.0
+    mz = 0.0
+    for i in range(4):
+        fmax = ty[Y_FMAX + i]
+        fxi = min(max(ty[Y_FX + i] + ty[Y_JACOBIAN + i] * (wn[i] - x[S_WHEELS + i]), -fmax), fmax)  # never above μ F_z
+        fyi = ty[Y_FY + i]
+        if i < 2:
+            fbx = fxi * cd - fyi * sd
+            fby = fxi * sd + fyi * cd
+        else:
+            fbx = fxi
+            fby = fyi
+        sfx += fbx
+        sfy += fby
+        mz += k[K_WX + i] * fby - k[K_WY + i] * fbx
+    m = k[K_M]
+    f_res = k[K_AERO] * vx * abs(vx) + k[K_CRR] * w_n * min(max(vx / k[K_V_RR], -1.0), 1.0)
+    ax = (sfx - f_res) / m - G * k[K_SIN_G]
+    ay = sfy / m
+    rdot = mz / k[K_IZZ]
+    return ax, ay, rdot, vx + dt * (ax + r * vy), vy + dt * (ay - r * vx), r + dt * rdot
+
+
+def planar(s: CarState, p: VehicleParams, d: _Derived, dt: float, ty: TyreForces,
+           wn: tuple[float, float, float, float], w_n: float) -> Planar:
+    """Body: tyre forces at the new wheel speeds (linearised), aerodynamic and rolling resistance, explicit
+    Euler of the planar motion."""
+    w = (float(wn[0]), float(wn[1]), float(wn[2]), float(wn[3]))
+    return Planar(*(float(v) for v in _planar(_state_vector(s), d.k, float(dt), _tyre_vector(ty), w, float(w_n))))
+
+
+@kernel("UniTuple(float64, 6)(float64[::1], float64[::1], float64, float64, float64)")
+def _sprung(x: NDArray[np.float64], k: NDArray[np.float64], dt: float, ax: float, ay: float
+            ) -> tuple[float, float, float, float, float, float]:
+    """:func:`sprung`: Sprung's fields in order."""
+    ms = k[K_MS]
+    hs = k[K_HS]
+    hphi = k[K_HPHI]
+    fx_sp = ax + G * k[K_SIN_G]
+    th = x[S_PITCH]
+    ph = x[S_ROLL]
+    thdd = (-ms * hs * fx_sp + ms * G * hs * th - k[K_PITCH_K] * th - k[K_PITCH_C] * x[S_PITCH_RATE]) / k[K_IYY]
+    phdd = (ms * hphi * ay + ms * G * hphi * ph - k[K_ROLL_K] * ph - k[K_ROLL_C] * x[S_ROLL_RATE]) / k[K_IXX]
+    thd_n = x[S_PITCH_RATE] + dt * thdd
+    phd_n = x[S_ROLL_RATE] + dt * phdd
+    return thdd, phdd, thd_n, phd_n, th + dt * thd_n, ph + dt * phd_n
+
+
+def sprung(s: CarState, p: VehicleParams, d: _Derived, dt: float, ax: float, ay: float) -> Sprung:
+    """Body: pitch and roll of the sprung mass (semi-implicit Euler)."""
+    return Sprung(*(float(v) for v in _sprung(_state_vector(s), d.k, float(dt), float(ax), float(ay))))
+
+
+@kernel("UniTuple(float64, 6)(float64[::1], float64, float64, float64, float64, float64, float64, float64, float64, "
+        "float64, float64)")
+def _head_motion(k: NDArray[np.float64], ax: float, ay: float, rdot: float, r_n: float, thdd: float, phdd: float,
+                 thd_n: float, phd_n: float, th_n: float, ph_n: float
+                 ) -> tuple[float, float, float, float, float, float]:
+    """:func:`head_motion`: (specific force x, y, z, angular velocity x, y, z)."""
+    cth = math.cos(th_n)
+    sth = math.sin(th_n)
+    cph = math.cos(ph_n)
+    sph = math.sin(ph_n)
+    fvx = ax + G * k[K_SIN_G]
+    fvz = G * k[K_COS_G]
+    f1x = cth * fvx - sth * fvz  # R_y(θ)ᵀ
+    f1z = sth * fvx + cth * fvz
+    fcx = f1x  # R_x(φ)ᵀ
+    fcy = cph * ay + sph * f1z
+    fcz = -sph * ay + cph * f1z
+    ox = phd_n - r_n * sth
+    oy = thd_n * cph + r_n * cth * sph
+    oz = -thd_n * sph + r_n * cth * cph
+    hx, hy, hz = k[K_HEAD], k[K_HEAD + 1], k[K_HEAD + 2]
+    # α × r + ω × (ω × r)
+    ox2 = oy * hz - oz * hy
+    oy2 = oz * hx - ox * hz
+    oz2 = ox * hy - oy * hx
+    fcx += thdd * hz - rdot * hy + (oy * oz2 - oz * oy2)
+    fcy += rdot * hx - phdd * hz + (oz * ox2 - ox * oz2)
+    fcz += phdd * hy - thdd * hx + (ox * oy2 - oy * ox2)
+    return fcx, fcy, fcz, ox, oy, oz
+
+
+def head_motion(p: VehicleParams, d: _Derived, pl: Planar, sp: Sprung
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Body: specific force and angular velocity at the driver's head, in the sprung body's axes."""
+    h = [float(v) for v in _head_motion(d.k, float(pl.ax), float(pl.ay), float(pl.yaw_accel), float(pl.yaw_rate),
+                                        float(sp.pitch_accel), float(sp.roll_accel), float(sp.pitch_rate),
+                                        float(sp.roll_rate), float(sp.pitch), float(sp.roll))]
+    return (h[0], h[1], h[2]), (h[3], h[4], h[5])
+
+
+@kernel("void(float64[::1], float64[::1], float64, float64, float64, float64, float64, boolean, float64, boolean, "
+        "float64[::1], float64[::1])")
+def _step(x: NDArray[np.float64], k: NDArray[np.float64], throttle: float, brake: float, clutch: float, gear: float,
+          steer: float, start: bool, dt: float, automatic: bool, ty: NDArray[np.float64], out: NDArray[np.float64]
+          ) -> None:
+    """One step (:func:`step`): the state ``x`` in place, the outputs into ``out``; ``ty`` is scratch (N_TYRE)."""
+    thr = min(max(throttle, 0.0), 1.0)
+    brk = min(max(brake, 0.0), 1.0)
+    clu = min(max(clutch, 0.0), 1.0)
+    sw_max = k[K_MAX_RWA] * k[K_STEER_RATIO]
+    steer = min(max(steer, -sw_max), sw_max)
+    delta = steer / k[K_STEER_RATIO]
+    sel = max(-1.0, min(gear, k[K_N_GEARS]))
+
+    gear_n, auto_gear, shift_timer, cap, ratio = _gearing(x, k, thr, clu, sel, dt, automatic)
+    t_eng, gov_i, fric_cap, cranking = _engine_drive(x, k, thr, clu, gear_n, start, dt, automatic)
+    fz0, fz1, fz2, fz3, w_n = _wheel_loads(x, k)
+    _tyres(x, k, delta, brk, (fz0, fz1, fz2, fz3), ty)
+    we_n, wn0, wn1, wn2, wn3, t_c, locked = _driveline(x, k, dt, ratio, cap, t_eng, fric_cap, ty)
+    ax, ay, rdot, vx_n, vy_n, r_n = _planar(x, k, dt, ty, (wn0, wn1, wn2, wn3), w_n)
+    thdd, phdd, thd_n, phd_n, th_n, ph_n = _sprung(x, k, dt, ax, ay)
+
+    # --- pose
+    psi = x[S_YAW]
+    cpsi = math.cos(psi)
+    spsi = math.sin(psi)
+    cg = k[K_COS_G]
+    x_n = x[S_X] + dt * (vx_n * cpsi - vy_n * spsi) * cg
+    y_n = x[S_Y] + dt * (vx_n * spsi + vy_n * cpsi) * cg
+    z_n = x[S_Z_ROAD] + dt * vx_n * k[K_SIN_G]
+    psi_n = psi + dt * r_n
+
+    # --- engine run/stall
+    stalled = x[S_STALLED] != 0.0
+    rpm_n = we_n * RPM
+    if not stalled and rpm_n < k[K_STALL]:
+        stalled = True
+    elif stalled and cranking != 0.0 and rpm_n >= k[K_START]:
+        stalled = False
+        gov_i = 0.0
+
+    hfx, hfy, hfz, hwx, hwy, hwz = _head_motion(k, ax, ay, rdot, r_n, thdd, phdd, thd_n, phd_n, th_n, ph_n)
+    if cap <= 0.0:
+        cstate = 0.0  # CLUTCH_STATES: open
+    elif ratio == 0.0 or locked != 0.0:
+        cstate = 2.0  # locked
+    else:
+        cstate = 1.0  # slipping
+    mt = k[T_MECH_TRAIL]
+    m_al = -((ty[Y_TRAIL] + mt) * ty[Y_FY] + (ty[Y_TRAIL + 1] + mt) * ty[Y_FY + 1])
+    st = 1.0 if stalled else 0.0
+
+    x[S_T] = x[S_T] + dt
+    x[S_X] = x_n
+    x[S_Y] = y_n
+    x[S_Z_ROAD] = z_n
+    x[S_YAW] = psi_n
+    x[S_VX] = vx_n
+    x[S_VY] = vy_n
+    x[S_YAW_RATE] = r_n
+    x[S_ROLL] = ph_n
+    x[S_ROLL_RATE] = phd_n
+    x[S_PITCH] = th_n
+    x[S_PITCH_RATE] = thd_n
+    x[S_WHEELS] = wn0
+    x[S_WHEELS + 1] = wn1
+    x[S_WHEELS + 2] = wn2
+    x[S_WHEELS + 3] = wn3
+    x[S_ENGINE] = we_n
+    x[S_STALLED] = st
+    x[S_LOCKED] = locked
+    x[S_CLUTCH_TORQUE] = t_c
+    x[S_GEAR] = gear_n
+    x[S_AUTO_GEAR] = auto_gear
+    x[S_SHIFT_TIMER] = shift_timer
+    x[S_GOVERNOR] = gov_i
+    x[S_AX] = ax
+    x[S_AY] = ay
+
+    out[O_X] = x_n
+    out[O_Y] = y_n
+    out[O_YAW] = _remainder(psi_n, 2.0 * math.pi)
+    out[O_SPEED] = _hypot(vx_n, vy_n)
+    out[O_AX] = ax
+    out[O_AY] = ay
+    out[O_RPM] = max(rpm_n, 0.0)
+    out[O_GEAR] = gear_n
+    out[O_Z] = z_n + k[K_HS]
+    out[O_PITCH] = th_n - k[K_GRADE]
+    out[O_ROLL] = ph_n
+    out[O_VX] = vx_n
+    out[O_VY] = vy_n
+    out[O_YAW_RATE] = r_n
+    out[O_PITCH_RATE] = thd_n
+    out[O_ROLL_RATE] = phd_n
+    out[O_HEAD_F] = hfx
+    out[O_HEAD_F + 1] = hfy
+    out[O_HEAD_F + 2] = hfz
+    out[O_HEAD_W] = hwx
+    out[O_HEAD_W + 1] = hwy
+    out[O_HEAD_W + 2] = hwz
+    out[O_CLUTCH] = cstate
+    out[O_STALLED] = st
+    out[O_WHEELS] = wn0
+    out[O_WHEELS + 1] = wn1
+    out[O_WHEELS + 2] = wn2
+    out[O_WHEELS + 3] = wn3
+    out[O_ALIGNING] = m_al
+    out[O_STEER] = steer
+    out[O_ROAD_WHEEL_ANGLE] = delta
+
+
+@kernel("void(float64[::1], float64[::1], float64, float64, float64, float64, float64, boolean, float64, boolean, "
+        "int64, float64[::1])")
+def _steps(x: NDArray[np.float64], k: NDArray[np.float64], throttle: float, brake: float, clutch: float,
+           gear: float, steer: float, start: bool, dt: float, automatic: bool, n: int, out: NDArray[np.float64]
+           ) -> None:
+    """n steps with the controls held: the state ``x`` in place, the last step's outputs into ``out``."""
+    ty = np.zeros(N_TYRE)
+    for _ in range(n):
+        _step(x, k, throttle, brake, clutch, gear, steer, start, dt, automatic, ty, out)
+
+
+@kernel("void(float64[::1], float64[::1], float64[:, ::1], float64, boolean, float64[:, ::1])")
+def _run(x: NDArray[np.float64], k: NDArray[np.float64], inputs: NDArray[np.float64], dt: float, automatic: bool,
+         out: NDArray[np.float64]) -> None:
+    """One step per row of ``inputs`` (throttle, brake, clutch, gear, steer, start), the outputs row by row."""
+    ty = np.zeros(N_TYRE)
+    for i in range(inputs.shape[0]):
+        _step(x, k, inputs[i, 0], inputs[i, 1], inputs[i, 2], inputs[i, 3], inputs[i, 4], inputs[i, 5] != 0.0, dt,
+              automatic, ty, out[i])
+
+
+def advance(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, n: int = 1, *, automatic: bool = False
+            ) -> tuple[CarState, Outputs]:
+    """``n`` steps of ``dt`` with the controls ``u`` held: the state after them and the last step's outputs (the
+    same numbers as ``n`` calls of :func:`step`)."""
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n!r}")
+    x = _state_vector(s)
+    out = np.empty(N_OUT)
+    _steps(x, _derived(p).k, float(u.throttle), float(u.brake), float(u.clutch), float(int(u.gear)), float(u.steer),
+           bool(u.start), float(dt), bool(automatic), int(n), out)
+    return _car_state(x), _outputs(out)
+
+
+def step(s: CarState, u: Controls, p: VehicleParams, dt: float = 0.001, *, automatic: bool = False
+         ) -> tuple[CarState, Outputs]:
+    """Advance the car by ``dt`` under the controls ``u``; see the module docstring for the equations.
+
+    In order: the powertrain's gear and clutch (:func:`gearing`) and engine torque (:func:`engine_drive`), the
+    wheel loads (:func:`wheel_loads`), the tyres (:func:`tyres`), the driveline's implicit wheel and engine speeds
+    (:func:`driveline`), the body's planar motion (:func:`planar`), pitch and roll (:func:`sprung`), the pose and
+    the head's motion (:func:`head_motion`) — compiled, as :func:`_step`."""
+    return advance(s, u, p, dt, 1, automatic=automatic)
+
+
 def run(inputs: NDArray[np.float64], p: VehicleParams, dt: float = 0.001, s: CarState | None = None, *,
         automatic: bool = False) -> tuple[NDArray[np.float64], CarState]:
     """Step through ``inputs`` (N, 5: throttle, brake, clutch, gear, steer; optional 6th column start 0/1).
@@ -1041,11 +1451,12 @@ def run(inputs: NDArray[np.float64], p: VehicleParams, dt: float = 0.001, s: Car
     if u.ndim != 2 or u.shape[1] not in (5, 6):
         raise ValueError(f"inputs must have shape (N, 5) or (N, 6), got {u.shape}")
     state = initial_state(p) if s is None else s
-    rows: list[tuple[float, ...]] = []
-    has_start = u.shape[1] == 6
-    for row in u.tolist():
-        c = Controls(row[0], row[1], row[2], round(row[3]), row[4], bool(row[5]) if has_start else False)
-        state, o = step(state, c, p, dt, automatic=automatic)
-        rows.append(outputs_row(o))
-    out = np.asarray(rows, dtype=float).reshape(len(rows), len(OUTPUT_COLUMNS))
-    return out, state
+    out = np.empty((len(u), N_OUT))
+    if len(u) == 0:
+        return out, state
+    c = np.zeros((len(u), 6))
+    c[:, :u.shape[1]] = u
+    c[:, 3] = [round(g) for g in u[:, 3].tolist()]  # Controls' gear as step rounds it
+    x = _state_vector(state)
+    _run(x, _derived(p).k, c, float(dt), bool(automatic), out)
+    return out, _car_state(x)

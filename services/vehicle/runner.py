@@ -32,12 +32,11 @@ class VehicleRunner:
              if u is not None else model.Controls(0.0, 0.0, 0.0, 0, 0.0))
         if self.automatic and u is None:
             c = c._replace(brake=0.0)
-        out = None
-        for _ in range(max(1, n)):
-            self.state, out = model.step(self.state, c, self.params, self.dt, automatic=self.automatic)
+        n = max(1, n)
+        self.state, out = model.advance(self.state, c, self.params, self.dt, n, automatic=self.automatic)
+        for _ in range(n):  # the clock summed step by step, as the messages always carried it
             self.t += self.dt
-            self.steps += 1
-        assert out is not None
+        self.steps += n
         msg = to_message(out, self.t)
         if u is not None:
             msg.input_stamp_ns = u.stamp_ns
