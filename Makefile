@@ -39,6 +39,7 @@ chromium:
 
 ## make run: install into .venv and drive the default scenario end to end (minisim up with its defaults)
 run: $(STAMP_RUN) web
+	$(PY) -m services.common.jit
 	$(VENV)/bin/minisim up
 
 ## make test: install with dev extras, then ruff, mypy and pytest

@@ -35,7 +35,7 @@ RUN pip install --no-deps -e .
 # The compiled kernels (services/common/jit.py) once, at build, into a cache the service user owns (below): a
 # container's services load them at start instead of compiling them.
 ENV NUMBA_CACHE_DIR=/opt/minisim/numba-cache
-RUN python -c "import services.drives.emulator, services.vehicle.model"
+RUN python -m services.common.jit
 COPY --from=page /web/dist /opt/minisim/page
 
 # Not root: a user of its own with a fixed uid (a folder bind-mounted from the host must be writable by 10001),

@@ -15,6 +15,9 @@ of the code calls.
 
 from __future__ import annotations
 
+import importlib
+import sys
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -37,4 +40,26 @@ def python_of(fn: Callable[..., Any]) -> Callable[..., Any]:
     return cast(Callable[..., Any], getattr(fn, "py_func", fn))
 
 
-__all__ = ["kernel", "python_of"]
+KERNEL_MODULES = ("services.platform.plant", "services.drives.emulator", "services.vehicle.model")
+"""The modules with kernels: importing them compiles (or loads) every kernel."""
+
+
+def warm() -> float:
+    """Import every kernel module (compiling what the cache lacks: ~8 s on a fresh checkout, ~1 s after); the
+    seconds it took. ``make run`` and the image's build call it, so no service compiles at its start."""
+    t0 = time.perf_counter()
+    for name in KERNEL_MODULES:
+        importlib.import_module(name)
+    return time.perf_counter() - t0
+
+
+def main() -> int:
+    s = warm()
+    print(f"compiled kernels ready ({len(KERNEL_MODULES)} modules, {s:.1f} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+__all__ = ["KERNEL_MODULES", "kernel", "python_of", "warm"]
