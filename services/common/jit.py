@@ -40,7 +40,8 @@ def python_of(fn: Callable[..., Any]) -> Callable[..., Any]:
     return cast(Callable[..., Any], getattr(fn, "py_func", fn))
 
 
-KERNEL_MODULES = ("services.platform.plant", "services.drives.emulator", "services.vehicle.model")
+KERNEL_MODULES = ("services.platform.plant", "services.drives.emulator", "services.vehicle.model",
+                  "services.haptics.controller")
 """The modules with kernels: importing them compiles (or loads) every kernel."""
 
 

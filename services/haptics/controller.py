@@ -43,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from services.common.jit import kernel
 from services.common.params import CONFIG_DIR, load_params
 from services.haptics import passivity
 from services.haptics.passivity import PassivityParams, PassivityState
@@ -198,17 +199,54 @@ def step(s: ControllerState, u: HapticsInput, p: HapticsParams) -> tuple[Control
                            stored_energy(s.pinion, s.pinion_rate, wheel_angle, p))
     # virtual rack over the coming interval
     n = cp.substeps
-    h = dt / n
-    k, c = lp.column_stiffness, lp.column_damping
-    inv_j = 1.0 / lp.rack_inertia
     b = lp.rack_damping + speed_damping(speed, cp)
-    coul = lp.rack_coulomb
-    inv_wc = 1.0 / cp.friction_velocity
-    m_n = aligning / lp.ratio
-    lock, ks, cs = cp.lock_angle, cp.lock_stiffness, cp.lock_damping
+    th, om, tb_sum, road, sat = _rack(s.pinion, s.pinion_rate, wheel_angle, wheel_velocity, b, aligning, dt / n,
+                                      _constants(p), n)
     tmax = cp.torque_max
+    t_col = tb_sum / n
+    tau = -t_col - lp.wheel_damping * wheel_velocity - po.alpha * wheel_velocity
+    if tau > tmax:
+        tau, sat = tmax, True
+    elif tau < -tmax:
+        tau, sat = -tmax, True
+    dmax = cp.torque_rate_max * dt
+    if tau > s.torque + dmax:
+        tau, sat = s.torque + dmax, True
+    elif tau < s.torque - dmax:
+        tau, sat = s.torque - dmax, True
+    return (ControllerState(th, om, tau, wheel_angle, road, po),
+            Output(tau, po.alpha, po.energy, t_col, sat))
+
+
+# per params object: (params, the constants of _rack) — the object is kept so its id cannot be reused
+_CONSTANTS: dict[int, tuple[HapticsParams, NDArray[np.float64]]] = {}
+
+
+def _constants(p: HapticsParams) -> NDArray[np.float64]:
+    hit = _CONSTANTS.get(id(p))
+    if hit is not None and hit[0] is p:
+        return hit[1]
+    lp, cp = p.linkage, p.controller
+    k = np.array([lp.column_stiffness, lp.column_damping, 1.0 / lp.rack_inertia, lp.rack_coulomb,
+                  1.0 / cp.friction_velocity, cp.lock_angle, cp.lock_stiffness, cp.lock_damping, cp.torque_max,
+                  lp.efficiency_backward, lp.efficiency_forward, cp.efficiency_velocity, lp.ratio])
+    if len(_CONSTANTS) > 64:
+        _CONSTANTS.clear()
+    _CONSTANTS[id(p)] = (p, k)
+    return k
+
+
+@kernel("Tuple((float64, float64, float64, float64, boolean))(float64, float64, float64, float64, float64, float64, "
+        "float64, float64[::1], int64)")
+def _rack(th: float, om: float, wheel_angle: float, wheel_velocity: float, b: float, aligning: float, h: float,
+          kc: NDArray[np.float64], n: int) -> tuple[float, float, float, float, bool]:
+    """The virtual rack over one sample: ``n`` semi-implicit Euler steps of ``h`` from (θ_p, ω_p) against the wheel
+    extrapolated from (``wheel_angle``, ``wheel_velocity``); ``kc``: :func:`_constants`. Returns θ_p, ω_p, the sum
+    of the torsion-bar torques, the road port's work and whether a torque was saturated."""
+    k, c, inv_j, coul, inv_wc, lock, ks, cs, tmax = kc[0], kc[1], kc[2], kc[3], kc[4], kc[5], kc[6], kc[7], kc[8]
+    eb, ef, ev, ratio = kc[9], kc[10], kc[11], kc[12]
+    m_n = aligning / ratio
     sat = False
-    th, om = s.pinion, s.pinion_rate
     tb_sum = 0.0
     road = 0.0
     for j in range(n):
@@ -218,7 +256,10 @@ def step(s: ControllerState, u: HapticsInput, p: HapticsParams) -> tuple[Control
             t_tb, sat = tmax, True
         elif t_tb < -tmax:
             t_tb, sat = -tmax, True
-        tau_road = gear_factor(aligning, om, lp, cp) * m_n
+        # gear_factor: η_b when the road does work or nothing moves, rising to 1/η_f as the pinion moves against M
+        against = -om if aligning > 0.0 else (om if aligning < 0.0 else 0.0)
+        e = eb if against <= 0.0 else eb + (1.0 / ef - eb) * math.tanh(against / ev)
+        tau_road = e * m_n
         if tau_road > tmax:       # more than the wheel could render anyway
             tau_road, sat = tmax, True
         elif tau_road < -tmax:
@@ -233,19 +274,7 @@ def step(s: ControllerState, u: HapticsInput, p: HapticsParams) -> tuple[Control
         road += tau_road * (th_new - th)
         th = th_new
         tb_sum += t_tb
-    t_col = tb_sum / n
-    tau = -t_col - lp.wheel_damping * wheel_velocity - po.alpha * wheel_velocity
-    if tau > tmax:
-        tau, sat = tmax, True
-    elif tau < -tmax:
-        tau, sat = -tmax, True
-    dmax = cp.torque_rate_max * dt
-    if tau > s.torque + dmax:
-        tau, sat = s.torque + dmax, True
-    elif tau < s.torque - dmax:
-        tau, sat = s.torque - dmax, True
-    return (ControllerState(th, om, tau, wheel_angle, road, po),
-            Output(tau, po.alpha, po.energy, t_col, sat))
+    return th, om, tb_sum, road, sat
 
 
 def run(u: ArrayLike, p: HapticsParams, s: ControllerState | None = None

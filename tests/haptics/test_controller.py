@@ -8,7 +8,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from services.common.jit import python_of
 from services.common.params import ConfigError
 from services.haptics import controller as ctl
 from services.haptics.controller import ControllerParams, HapticsParams
@@ -186,3 +189,15 @@ def test_params_validate_and_toml_errors(tmp_path: object) -> None:
     p = ctl.load_haptics_params(bad)
     assert p.linkage.ratio == 18.0 and not p.passivity.enabled
     assert dataclasses.replace(p, linkage=LP).linkage.ratio == 16.0
+
+
+@settings(max_examples=80, deadline=None)
+@given(th=st.floats(-9.0, 9.0), om=st.floats(-30.0, 30.0), qw=st.floats(-9.0, 9.0), wv=st.floats(-30.0, 30.0),
+       aligning=st.floats(-4000.0, 4000.0), speed=st.floats(0.0, 60.0), n=st.integers(1, 8))
+def test_the_compiled_rack_is_its_python(th: float, om: float, qw: float, wv: float, aligning: float, speed: float,
+                                         n: int) -> None:
+    """The virtual rack's compiled loop (services/common/jit.py) gives its Python source's numbers bit for bit,
+    the end of lock and both saturations included (|θ| up to 9 rad, aligning moments up to 4 kN·m)."""
+    b = LP.rack_damping + ctl.speed_damping(speed, P.controller)
+    args = (th, om, qw, wv, b, aligning, P.controller.dt / n, ctl._constants(P), n)
+    assert ctl._rack(*args) == python_of(ctl._rack)(*args)
