@@ -23,7 +23,7 @@ from services.common.bus import Node, Subscription, query_one
 from services.common.cli import Parser, UsageError, add_bus_arguments, port_number, positive_float, run_service
 from services.common.keys import WORLD_ROAD, WORLD_TRAFFIC
 from services.common.messages import DriverInput, RoadGeometry, VehicleState, WorldTraffic
-from services.vehicle.model import load_vehicle_params
+from services.vehicle.params import load_vehicle_params
 
 ROAD_RETRY_S = 2.0  # [s] between questions to world/road until the traffic answers
 ROAD_REFRESH_S = 10.0  # [s] between questions once it did (one small query)

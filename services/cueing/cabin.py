@@ -113,7 +113,7 @@ chosen below the 0.17 m/s² threshold so the start is seen before the cue is fel
 def brake_gain_mps2() -> float:
     """[m/s² per unit pedal travel] the deceleration config/vehicle.toml's brakes give at the wheels:
     max_torque / (tyre radius × mass) — what :func:`artifact_effect`'s pedal manoeuvre drives with."""
-    from services.vehicle.model import load_vehicle_params
+    from services.vehicle.params import load_vehicle_params
 
     vp = load_vehicle_params()
     return float(vp.brakes.max_torque / (vp.tire.radius * vp.body.mass))

@@ -109,7 +109,7 @@ def record_main(argv: Sequence[str] | None = None, prog: str = "minisim record")
 def _head_point() -> tuple[float, float, float]:
     """The driver's head in the car's body frame, from the vehicle's parameters (where the 3D view draws the cabin)."""
     try:
-        from services.vehicle.model import load_vehicle_params
+        from services.vehicle.params import load_vehicle_params
 
         x, y, z = load_vehicle_params().body.head
         return float(x), float(y), float(z)

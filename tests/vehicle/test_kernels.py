@@ -11,7 +11,7 @@ import math
 from typing import Any
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
@@ -108,8 +108,9 @@ def test_each_part_of_the_step_is_its_python(sp: tuple[M.CarState, M.VehiclePara
 @given(fz=st.one_of(st.just(0.0), fl(-100.0, 9000.0)), vl=st.one_of(st.just(0.0), fl(-50.0, 50.0)),
        vt=st.one_of(st.just(0.0), fl(-10.0, 10.0)), slip=st.one_of(st.just(0.0), st.just(1e-13), fl(-2.0, 2.0)),
        mu=fl(0.05, 1.2), variant=st.sampled_from(sorted(VARIANTS)))
+@example(fz=5e-324, vl=0.0, vt=0.0, slip=0.0, mu=0.25, variant="default")   # μ·F_z underflows to 0 (found by CI)
 def test_one_tyre_is_its_python(fz: float, vl: float, vt: float, slip: float, mu: float, variant: str) -> None:
-    """All branches: no load, the linear limit λ < 1e-9, adhesion, sliding past λ = 3."""
+    """All branches: no load (a subnormal one included), the linear limit λ < 1e-9, adhesion, sliding past λ = 3."""
     t = VARIANTS[variant].tire
     k = M._derived(VARIANTS[variant]).k
     omega = vl / t.radius * (1 + slip) + slip
