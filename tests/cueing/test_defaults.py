@@ -32,7 +32,7 @@ import pytest
 
 from services.cueing import algorithms, bound
 from services.cueing.base import condition
-from services.cueing.cabin import run_condition
+from services.cueing.cabin import ConditionRun, run_condition
 from services.cueing.drive_cycles import WLTC3B_PHASES_S, wltc_class3b
 from services.cueing.maneuvers import platoon
 from services.cueing.vestibular import TILT_RATE_THRESHOLD, Vestibular
@@ -70,39 +70,43 @@ def test_with_the_seat_the_cabin_feels_at_most_04_of_no_motion_on_wltc(name: str
     assert rate <= TILT_RATE_THRESHOLD * (1 + 1e-9), math.degrees(rate)
 
 
-def test_with_the_seat_mpc_feels_at_most_04_of_no_motion_on_the_urban_phase() -> None:
-    """The same for MPC, on WLTC's low (urban) phase only: a QP per sample makes the whole cycle take a minute."""
-    rel, _, rate = cabin("mpc", "S-On", trace("wltc-low"))
-    assert rel <= 0.4, rel
-    assert rate <= TILT_RATE_THRESHOLD * (1 + 1e-9)
-
-
-def _mpc(cond: str, ax: np.ndarray, *, seat: bool) -> float:
-    """MPC's whole-cabin ratio in ``cond``, with (its default) or without the seat in its model; no wall-clock
-    budget, so no sample depends on the machine's load."""
+@lru_cache(maxsize=4)
+def _mpc_run(cond: str, tr: str, seat: bool) -> ConditionRun:
+    """MPC's whole cabin in ``cond`` on trace ``tr``, with (its default) or without the seat in its model; no
+    wall-clock budget, so no sample depends on the machine's load. Cached: a QP per sample takes ~20 s on the
+    urban phase, which two tests read."""
     c = condition(cond)
     part = "back" if cond == "S-On" else "seat"
     alg = algorithms.get("mpc")
     p = algorithms.make_params(alg, limits=c.limits, dt=DT, tilt=True,
                                seat=seat_cueing.params_for(part, cond, DT) if seat else None)
-    return run_condition("mpc", cond, ax, DT, part=part, params=dataclasses.replace(p, max_solve_s=math.inf)).ratio
+    return run_condition("mpc", cond, trace(tr), DT, part=part, params=dataclasses.replace(p, max_solve_s=math.inf))
+
+
+def _mpc(cond: str, tr: str, *, seat: bool) -> float:
+    return _mpc_run(cond, tr, seat).ratio
+
+
+def test_with_the_seat_mpc_feels_at_most_04_of_no_motion_on_the_urban_phase() -> None:
+    """The same for MPC, on WLTC's low (urban) phase only: a QP per sample makes the whole cycle take a minute."""
+    r = _mpc_run("S-On", "wltc-low", True)
+    assert r.ratio <= 0.4, r.ratio
+    assert math.radians(float(r.summary["max_abs_seat_rate_dps"])) <= TILT_RATE_THRESHOLD * (1 + 1e-9)
 
 
 def test_with_the_seat_in_its_model_mpc_is_the_best_causal_algorithm_on_the_platoon_trace() -> None:
     """Issue 14: MPC, with the seat in its model, is the best causal algorithm — on the platoon trace in S-On (0.68
     against 0.70 for optimal and 0.72 for classical and adaptive). Not on WLTC: there it ties with adaptive (0.236
     against 0.235), see the module docstring."""
-    ax = trace("platoon")
-    rel = _mpc("S-On", ax, seat=True)
+    rel = _mpc("S-On", "platoon", seat=True)
     for name in ("classical", "adaptive", "optimal"):
-        assert rel < cabin(name, "S-On", ax)[0], name
+        assert rel < cabin(name, "S-On", trace("platoon"))[0], name
 
 
 def test_on_the_urban_phase_the_seat_model_lowers_mpcs_error() -> None:
     """Knowing that the seat adds its bust restitution, MPC plans the seat's whole motion: 0.239 against 0.257 on
     WLTC's urban phase (without the model the bust adds to the planned tilt and over-cues)."""
-    ax = trace("wltc-low")
-    assert _mpc("S-On", ax, seat=True) < _mpc("S-On", ax, seat=False)
+    assert _mpc("S-On", "wltc-low", seat=True) < _mpc("S-On", "wltc-low", seat=False)
 
 
 @pytest.mark.parametrize("tr", ["platoon", "wltc"])
