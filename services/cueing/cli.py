@@ -245,7 +245,7 @@ def plot_comparison(trace: Trace, results: dict[tuple[str, bool], tuple[FloatArr
 
 def tune_main(argv: Sequence[str] | None, prog: str) -> int:
     from services.cueing import tuning
-    from services.platform.plant import load_platform
+    from services.platform.params import load_platform
 
     p = Parser(prog=prog, description="Admissible (ζ, ωn, K) of the 2nd-order washout K/(s²+2ζωn s+ωn²) for an "
                "acceleration pulse (paper eq. 23–30, Fig. 8; the printed peak formulas corrected): the onset "

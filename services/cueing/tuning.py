@@ -113,7 +113,7 @@ from services.cueing.base import MotionLimits
 from services.cueing.lti import FloatArray
 from services.cueing.maneuvers import PLATOON_PHASES
 from services.cueing.vestibular import SPECIFIC_FORCE_THRESHOLD, OtolithParams, Vestibular
-from services.platform.plant import RailParams
+from services.platform.params import RailParams
 
 __all__ = [
     "A_THRESHOLD",
@@ -156,7 +156,7 @@ V_THRESHOLD = _velocity_threshold()
 
 def friction_f0(rail: RailParams | None = None) -> float:
     """f0 of eq. (30) [1/s]: the actuation's velocity damping over its inertia, (f_1 + k_t·k_emf/R)/J_1 (eq. 11, 12)
-    for the rail's parameters (services/platform/plant.RailParams, the appendix's values by default)."""
+    for the rail's parameters (services/platform/params.RailParams, the appendix's values by default)."""
     r = rail or RailParams()
     return (r.viscous + r.k_t * r.emf / r.R) / r.inertia
 

@@ -154,10 +154,10 @@ def _seat_table(path: str | Path) -> dict[str, Any]:
 def seat_bust(platform: str | Path | None = None, head_radius: float = 0.95) -> BustParams:
     """The whole seat's bust from the plant's parameters, ``config/platform.toml`` [seat] (J_t, m_t, rho, phi, g).
 
-    Read through services.platform.plant.SeatParams (read-only), so the seat cueing and the emulated
+    Read through services.platform.params.SeatParams (read-only), so the seat cueing and the emulated
     drive use the same numbers.
     """
-    from services.platform.plant import SeatParams
+    from services.platform.params import SeatParams
 
     path = PLATFORM_CONFIG if platform is None else Path(platform)
     sp = load_params(SeatParams, path, table="seat")
