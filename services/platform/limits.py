@@ -187,10 +187,10 @@ def load_limits(path: str | Path | None = None) -> tuple[AxisLimits, AxisLimits,
         except ValueError as exc:
             raise ConfigError(f"{p}:[{name}]: {exc}") from None
     limits = (out[0], out[1], out[2])
-    from services.platform import plant  # here: plant's module loads numpy, the limits alone do not need it
+    from services.platform.params import load_platform  # here: the limits alone need no platform parameters
 
     try:
-        check_against_platform(limits, plant.load_platform())
+        check_against_platform(limits, load_platform())
     except ValueError as exc:
         raise ConfigError(f"{p}: {exc}") from None
     return limits
