@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from services.common.params import ConfigError
@@ -135,11 +135,13 @@ def test_step_equals_run_equals_run_over_halves(u: np.ndarray, cut: float, which
 @settings(max_examples=50, deadline=None)
 @given(amp=st.floats(-2 * G, 2 * G).filter(lambda a: abs(a) > 0.05), hold=st.floats(0.3, 40.0),
        part=st.sampled_from(["seat", "back"]))
+@example(amp=19.0, hold=3.0, part="seat")   # the rate limiter still at the threshold after the settling time
 def test_return_to_neutral_is_below_the_rotation_threshold(amp: float, hold: float, part: str) -> None:
     """A sustained acceleration (held ``hold`` s, then released). Each change of the input is cued by the onset
     dynamics (the cue, perceived on purpose); once they have died out — T = 5 time constants of the slower
     high-pass pole, 5/(ωn(ζ − √(ζ² − 1))) = 3.1 s — the seat goes back to neutral at less than the 3 °/s rotation
-    threshold (Groen & Bles 2004), while held and after the release; 45 s after the release it is at neutral."""
+    threshold (Groen & Bles 2004), while held and after the release — at most at it, where a large input keeps the
+    rate limiter (set to the threshold) active; 45 s after the release it is at neutral."""
     p = PARAMS[(part, "full")]
     w = sc.washout_params(p)
     settle = round(5 / (w.omega_n * (w.zeta - math.sqrt(w.zeta**2 - 1))) / DT)
@@ -151,7 +153,7 @@ def test_return_to_neutral_is_below_the_rotation_threshold(amp: float, hold: flo
     released = rate[10 + n_on + settle:]
     for r in (held, released):
         if r.size:
-            assert np.max(np.abs(r)) < TILT_RATE_THRESHOLD
+            assert np.max(np.abs(r)) <= TILT_RATE_THRESHOLD * (1 + 1e-12)
     assert abs(out[-1, 0]) < math.radians(0.05)
 
 
