@@ -24,6 +24,7 @@ from typing import Any, TypeVar, cast
 import numba
 
 F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
 
 
 def kernel(signature: str) -> Callable[[F], F]:
@@ -33,6 +34,23 @@ def kernel(signature: str) -> Callable[[F], F]:
         return cast(F, numba.njit(signature, cache=True, nogil=True, fastmath=False)(fn))
 
     return wrap
+
+
+_BUILT: dict[tuple[int, Callable[..., Any]], tuple[object, object]] = {}
+
+
+def per_object(obj: object, build: Callable[[Any], T]) -> T:
+    """``build(obj)`` computed once per object (frozen parameters; by identity, the object kept so its id is not
+    reused): the float64 constants a kernel reads, built from a parameters dataclass."""
+    key = (id(obj), build)
+    hit = _BUILT.get(key)
+    if hit is not None and hit[0] is obj:
+        return cast(T, hit[1])
+    value = build(obj)
+    if len(_BUILT) > 64:
+        _BUILT.clear()
+    _BUILT[key] = (obj, value)
+    return value
 
 
 def python_of(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -63,4 +81,4 @@ def main() -> int:
 if __name__ == "__main__":
     raise SystemExit(main())
 
-__all__ = ["KERNEL_MODULES", "kernel", "python_of", "warm"]
+__all__ = ["KERNEL_MODULES", "kernel", "per_object", "python_of", "warm"]

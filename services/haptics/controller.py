@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from services.common.jit import kernel
+from services.common.jit import kernel, per_object
 from services.common.params import CONFIG_DIR, load_params
 from services.haptics import passivity
 from services.haptics.passivity import PassivityParams, PassivityState
@@ -218,22 +218,16 @@ def step(s: ControllerState, u: HapticsInput, p: HapticsParams) -> tuple[Control
             Output(tau, po.alpha, po.energy, t_col, sat))
 
 
-# per params object: (params, the constants of _rack) — the object is kept so its id cannot be reused
-_CONSTANTS: dict[int, tuple[HapticsParams, NDArray[np.float64]]] = {}
+def _build_constants(p: HapticsParams) -> NDArray[np.float64]:
+    """The constants of :func:`_rack` (built once per parameters: :func:`_constants`)."""
+    lp, cp = p.linkage, p.controller
+    return np.array([lp.column_stiffness, lp.column_damping, 1.0 / lp.rack_inertia, lp.rack_coulomb,
+                     1.0 / cp.friction_velocity, cp.lock_angle, cp.lock_stiffness, cp.lock_damping, cp.torque_max,
+                     lp.efficiency_backward, lp.efficiency_forward, cp.efficiency_velocity, lp.ratio])
 
 
 def _constants(p: HapticsParams) -> NDArray[np.float64]:
-    hit = _CONSTANTS.get(id(p))
-    if hit is not None and hit[0] is p:
-        return hit[1]
-    lp, cp = p.linkage, p.controller
-    k = np.array([lp.column_stiffness, lp.column_damping, 1.0 / lp.rack_inertia, lp.rack_coulomb,
-                  1.0 / cp.friction_velocity, cp.lock_angle, cp.lock_stiffness, cp.lock_damping, cp.torque_max,
-                  lp.efficiency_backward, lp.efficiency_forward, cp.efficiency_velocity, lp.ratio])
-    if len(_CONSTANTS) > 64:
-        _CONSTANTS.clear()
-    _CONSTANTS[id(p)] = (p, k)
-    return k
+    return per_object(p, _build_constants)
 
 
 @kernel("Tuple((float64, float64, float64, float64, boolean))(float64, float64, float64, float64, float64, float64, "

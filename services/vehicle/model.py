@@ -97,13 +97,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
-from typing import Any, NamedTuple, TypeVar, cast
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from services.common.jit import kernel
+from services.common.jit import kernel, per_object
 from services.common.physics import G  # [m/s²] standard gravity
 from services.vehicle.params import (
     AeroParams,
@@ -312,22 +311,6 @@ class _Derived(NamedTuple):
     k: NDArray[np.float64]  # the kernels' parameter vector (K_*, T_* above)
 
 
-_CACHE: dict[int, tuple[object, object]] = {}
-_T = TypeVar("_T")
-
-
-def _memo(obj: object, build: Callable[[Any], _T]) -> _T:
-    """``build(obj)``, computed once per parameter object (frozen dataclasses; keyed by identity)."""
-    hit = _CACHE.get(id(obj))
-    if hit is not None and hit[0] is obj:
-        return cast(_T, hit[1])
-    value = build(obj)
-    if len(_CACHE) > 64:
-        _CACHE.clear()
-    _CACHE[id(obj)] = (obj, value)
-    return value
-
-
 def _tire_block(t: TireParams) -> NDArray[np.float64]:
     return np.array([t.radius, t.wheel_inertia, t.fz0, t.mu0, t.mu_load, t.slip_stiffness, t.cornering_stiffness,
                      t.cornering_stiffness_load, t.shape, t.curvature, t.trail, t.mechanical_trail, t.low_speed,
@@ -383,7 +366,7 @@ def _build_derived(p: VehicleParams) -> _Derived:
 
 
 def _derived(p: VehicleParams) -> _Derived:
-    return _memo(p, _build_derived)
+    return per_object(p, _build_derived)
 
 
 # --- CPython's arithmetic where libm's or LLVM's differs -------------------------------------------------------
@@ -525,12 +508,12 @@ def _clutch_capacity(k: NDArray[np.float64], at: int, pedal: float) -> float:
 
 def engine_torque(e: EngineParams, throttle: float, rpm: float) -> float:
     """Net engine torque [N m] from the map, bilinear in (throttle, rpm), clamped at the table edges."""
-    return float(_engine_torque(_memo(e, _engine_block), 0, float(throttle), float(rpm)))
+    return float(_engine_torque(per_object(e, _engine_block), 0, float(throttle), float(rpm)))
 
 
 def clutch_capacity(c: ClutchParams, pedal: float) -> float:
     """Torque capacity [N m] of the clutch at a pedal travel (0 released … 1 fully down)."""
-    return float(_clutch_capacity(_memo(c, _clutch_block), 0, float(pedal)))
+    return float(_clutch_capacity(per_object(c, _clutch_block), 0, float(pedal)))
 
 
 def static_wheel_loads(p: VehicleParams) -> tuple[float, float]:
@@ -582,7 +565,7 @@ def _tire(k: NDArray[np.float64], mu_road: float, fz: float, v_long: float, v_la
 def tire_forces(t: TireParams, mu_road: float, fz: float, v_long: float, v_lat: float, omega: float
                 ) -> tuple[float, float, float, float, float]:
     """(F_x, F_y, dF_x/dω ≥ 0, pneumatic trail, μ) of one tyre, wheel frame (see the module docstring)."""
-    f = _tire(_memo(t, _tire_block), float(mu_road), float(fz), float(v_long), float(v_lat), float(omega))
+    f = _tire(per_object(t, _tire_block), float(mu_road), float(fz), float(v_long), float(v_lat), float(omega))
     return float(f[0]), float(f[1]), float(f[2]), float(f[3]), float(f[4])
 
 
